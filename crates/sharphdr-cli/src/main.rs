@@ -1,0 +1,87 @@
+//! The `sharphdr` binary: a thin layer over the library (argument parsing, messages, exit
+//! codes). Exit codes: 0 success, 1 failure, 2 usage error.
+
+mod merge;
+mod score;
+mod simulate;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "sharphdr",
+    version,
+    about = "Sharp HDR images from hand-held exposure brackets"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Merge an exposure bracket into an HDR image.
+    Merge(merge::Args),
+    /// Render a synthetic hand-held bracket from a ground-truth HDR image.
+    Simulate(simulate::Args),
+    /// Score an HDR result against ground truth (PSNR-mu, SSIM-mu, log2 RMSE).
+    Score(score::Args),
+}
+
+/// An error that carries its exit code.
+#[derive(Debug)]
+pub struct Failure {
+    pub code: u8,
+    pub error: anyhow::Error,
+}
+
+impl From<anyhow::Error> for Failure {
+    fn from(error: anyhow::Error) -> Self {
+        let code = match error.downcast_ref::<sharphdr::Error>() {
+            Some(e) if e.is_usage() => 2,
+            _ => 1,
+        };
+        Failure { code, error }
+    }
+}
+
+impl From<sharphdr::Error> for Failure {
+    fn from(e: sharphdr::Error) -> Self {
+        Failure::from(anyhow::Error::from(e))
+    }
+}
+
+/// A usage error (exit 2) with a message.
+pub fn usage(msg: impl Into<String>) -> Failure {
+    Failure {
+        code: 2,
+        error: anyhow::anyhow!(msg.into()),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    let result = match cli.command {
+        Command::Merge(a) => merge::run(a),
+        Command::Simulate(a) => simulate::run(a),
+        Command::Score(a) => score::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(f) => {
+            eprintln!("error: {}", f.error);
+            for cause in f.error.chain().skip(1) {
+                eprintln!("  caused by: {cause}");
+            }
+            ExitCode::from(f.code)
+        }
+    }
+}

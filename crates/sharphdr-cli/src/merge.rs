@@ -1,0 +1,235 @@
+//! `sharphdr merge`: load, align, recover the response, merge, write.
+use crate::{usage, Failure};
+use anyhow::Context;
+use sharphdr::io;
+use sharphdr::{Params, ResponseCurve};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The bracket's frames (JPEG, PNG, TIFF; 8 or 16 bit; any order).
+    #[arg(required = true)]
+    pub images: Vec<PathBuf>,
+    /// Output HDR image: .exr, .hdr or .pfm.
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Exposure times in seconds, comma-separated, in the order of IMAGES (overrides EXIF):
+    /// 1/30,1/8,0.5
+    #[arg(long)]
+    pub times: Option<String>,
+    /// Index into IMAGES of the reference frame (default: the middle exposure).
+    #[arg(long)]
+    pub reference: Option<usize>,
+    /// Tone-mapped preview, .png or .jpg.
+    #[arg(long)]
+    pub preview: Option<PathBuf>,
+    /// Write the response curve as CSV (code,red,green,blue; linear relative exposure per code;
+    /// green at code 128 = 1).
+    #[arg(long)]
+    pub response: Option<PathBuf>,
+    /// Use this response CSV instead of recovering one.
+    #[arg(long = "response-in")]
+    pub response_in: Option<PathBuf>,
+    /// Write a JSON report: frames, alignment, per-stage milliseconds, warnings.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Skip alignment (tripod brackets).
+    #[arg(long = "no-align")]
+    pub no_align: bool,
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Seed for every random choice (response samples).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Write 32-bit float EXR instead of half.
+    #[arg(long)]
+    pub float: bool,
+    /// Keep the classic (non-deblurred) result.
+    #[arg(long = "no-deblur")]
+    pub no_deblur: bool,
+}
+
+fn check_ext(path: &Path, allowed: &[&str], what: &str) -> Result<(), Failure> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase())
+        .unwrap_or_default();
+    if !allowed.contains(&ext.as_str()) {
+        return Err(usage(format!(
+            "{}: cannot write {what} with extension {:?}; expected one of {}",
+            path.display(),
+            ext,
+            allowed.join(", ")
+        )));
+    }
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+    if let Some(d) = dir {
+        if !d.is_dir() {
+            return Err(usage(format!(
+                "{}: the folder {} does not exist",
+                path.display(),
+                d.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+pub fn run(a: Args) -> Result<(), Failure> {
+    check_ext(&a.output, &["exr", "hdr", "pfm"], "an HDR image")?;
+    if let Some(p) = &a.preview {
+        check_ext(p, &["png", "jpg", "jpeg"], "a preview")?;
+    }
+    if let Some(p) = &a.response {
+        check_ext(p, &["csv"], "a response curve")?;
+    }
+    if let Some(p) = &a.report {
+        check_ext(p, &["json"], "a report")?;
+    }
+    if let Some(t) = a.threads {
+        if t == 0 {
+            return Err(usage("--threads 0: expected at least 1"));
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build_global()
+            .map_err(|e| usage(format!("--threads {t}: {e}")))?;
+    }
+    let times = match &a.times {
+        Some(s) => {
+            let t = io::parse_times(s).map_err(|e| usage(format!("--times: {e}")))?;
+            if t.len() != a.images.len() {
+                return Err(usage(format!(
+                    "--times has {} value(s) for {} image(s); give one per image, in order",
+                    t.len(),
+                    a.images.len()
+                )));
+            }
+            Some(t)
+        }
+        None => None,
+    };
+    if let Some(r) = a.reference {
+        if r >= a.images.len() {
+            return Err(usage(format!(
+                "--reference {r} is out of range: expected 0..{} (an index into IMAGES)",
+                a.images.len().saturating_sub(1)
+            )));
+        }
+    }
+
+    let t_start = Instant::now();
+    let t0 = Instant::now();
+    let bracket = io::load_bracket(&a.images, times.as_deref())?;
+    let decode_ms = t0.elapsed().as_secs_f64() * 1e3;
+
+    let frames_info: Vec<serde_json::Value> = bracket
+        .frames()
+        .iter()
+        .map(|f| {
+            serde_json::json!({
+                "file": f.path.display().to_string(),
+                "index": f.index,
+                "time": f.time.0,
+                "exposure": f.exposure,
+                "time_source": f.time_source,
+                "bit_depth": f.bit_depth,
+            })
+        })
+        .collect();
+    let reference = a.reference.map(|r| {
+        bracket
+            .frames()
+            .iter()
+            .position(|f| f.index == r)
+            .unwrap_or(0)
+    });
+
+    let response_in = match &a.response_in {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).map_err(|e| Failure::from(sharphdr::Error::io(p, e)))?;
+            Some(ResponseCurve::from_csv(&text, p, bracket.n_channels())?)
+        }
+        None => None,
+    };
+    let params = Params {
+        reference,
+        no_align: a.no_align,
+        response_in,
+        response: sharphdr::ResponseParams {
+            seed: a.seed,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let times_s: Vec<f64> = bracket.frames().iter().map(|f| f.time.0).collect();
+    let mut rec = sharphdr::reconstruct(bracket, &params, &mut sharphdr::progress::silent)?;
+
+    let t0 = Instant::now();
+    let attributes = vec![
+        (
+            "software".to_string(),
+            format!("sharphdr {}", env!("CARGO_PKG_VERSION")),
+        ),
+        (
+            "exposureTimes".to_string(),
+            times_s
+                .iter()
+                .map(|t| format!("{t}"))
+                .collect::<Vec<_>>()
+                .join(","),
+        ),
+    ];
+    io::write_radiance(
+        &a.output,
+        &rec.radiance,
+        &io::WriteOptions {
+            float32: a.float,
+            attributes,
+        },
+    )?;
+    let write_ms = t0.elapsed().as_secs_f64() * 1e3;
+    if let Some(p) = &a.preview {
+        let t0 = Instant::now();
+        let rgb = sharphdr::tonemap::preview(&rec.radiance);
+        io::write_ldr(p, rec.radiance.width(), rec.radiance.height(), &rgb)?;
+        rec.timings
+            .push(("preview", t0.elapsed().as_secs_f64() * 1e3));
+    }
+    if let Some(p) = &a.response {
+        let csv = rec.response.to_csv();
+        io::atomic_write(p, |tmp| {
+            std::fs::write(tmp, csv.as_bytes()).map_err(|e| sharphdr::Error::io(tmp, e))
+        })?;
+    }
+    if let Some(p) = &a.report {
+        let mut stages = serde_json::Map::new();
+        stages.insert("decode".into(), decode_ms.into());
+        for (k, v) in &rec.timings {
+            stages.insert((*k).into(), (*v).into());
+        }
+        stages.insert("write".into(), write_ms.into());
+        stages.insert(
+            "total".into(),
+            (t_start.elapsed().as_secs_f64() * 1e3).into(),
+        );
+        let report = serde_json::json!({
+            "software": format!("sharphdr {}", env!("CARGO_PKG_VERSION")),
+            "output": a.output.display().to_string(),
+            "reference": rec.reference,
+            "frames": frames_info,
+            "alignment": rec.alignment,
+            "milliseconds": stages,
+            "warnings": rec.warnings,
+        });
+        let text = serde_json::to_string_pretty(&report).context("serialising the report")?;
+        io::atomic_write(p, |tmp| {
+            std::fs::write(tmp, text.as_bytes()).map_err(|e| sharphdr::Error::io(tmp, e))
+        })?;
+    }
+    Ok(())
+}

@@ -1,0 +1,9 @@
+//! `sharphdr score`.
+use crate::Failure;
+
+#[derive(clap::Args, Debug)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> Result<(), Failure> {
+    Err(crate::usage("score is not implemented yet"))
+}

@@ -1,0 +1,1 @@
+//! Median-threshold and exclusion bitmaps, pyramids, XOR cost.

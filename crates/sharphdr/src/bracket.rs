@@ -1,0 +1,177 @@
+//! A validated exposure bracket: frames of one size, distinct exposures, sorted short to long.
+
+use crate::error::{Error, Result};
+use crate::image::Image;
+use std::path::PathBuf;
+
+/// A duration in seconds (exposure time). Always finite and positive once validated.
+#[derive(Clone, Copy, Debug, PartialEq, PartialOrd, serde::Serialize, serde::Deserialize)]
+pub struct Seconds(pub f64);
+
+/// Where a frame's exposure came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TimeSource {
+    /// EXIF ExposureTime.
+    ExifExposureTime,
+    /// EXIF ShutterSpeedValue (APEX), used where ExposureTime is missing.
+    ExifShutterSpeed,
+    /// Given by the caller (`--times`).
+    Given,
+}
+
+/// Camera metadata read from EXIF, all optional.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ExifInfo {
+    pub make: Option<String>,
+    pub model: Option<String>,
+    pub lens: Option<String>,
+    pub datetime: Option<String>,
+    pub exposure_time: Option<f64>,
+    pub f_number: Option<f64>,
+    pub iso: Option<f64>,
+}
+
+/// One decoded photograph.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    /// The file it came from (for messages and the report).
+    pub path: PathBuf,
+    /// Position in the caller's list of inputs (before sorting by exposure).
+    pub index: usize,
+    /// Code values in `[0, 255]` (16-bit input is divided by 257, keeping its precision as
+    /// fractions), one or three channels.
+    pub codes: Image,
+    /// 8 or 16.
+    pub bit_depth: u8,
+    /// Exposure time.
+    pub time: Seconds,
+    /// Where `time` came from.
+    pub time_source: TimeSource,
+    /// Relative exposure: `time * (iso / iso0) * (f0 / f_number)^2` against the bracket's first
+    /// frame's aperture and ISO (equal to `time` when those do not vary). Radiance is
+    /// `g(Z) / exposure`.
+    pub exposure: f64,
+    /// EXIF metadata when present.
+    pub exif: Option<ExifInfo>,
+}
+
+/// Frames sorted by exposure, short to long, all the same size and channel count, exposures
+/// distinct, at least two.
+#[derive(Clone, Debug)]
+pub struct Bracket {
+    frames: Vec<Frame>,
+}
+
+impl Bracket {
+    /// Validates and sorts. Errors name the files involved.
+    pub fn new(mut frames: Vec<Frame>) -> Result<Self> {
+        if frames.len() < 2 {
+            let which = frames
+                .first()
+                .map(|f| format!(" ({})", f.path.display()))
+                .unwrap_or_default();
+            return Err(Error::Bracket(format!(
+                "a bracket needs at least 2 frames, got {}{which}",
+                frames.len()
+            )));
+        }
+        let f0 = &frames[0];
+        let (w, h, c, bits) = (
+            f0.codes.width(),
+            f0.codes.height(),
+            f0.codes.n_channels(),
+            f0.bit_depth,
+        );
+        for f in &frames[1..] {
+            if f.codes.width() != w || f.codes.height() != h {
+                return Err(Error::input(
+                    &f.path,
+                    format!(
+                        "frame is {}x{}, expected {}x{} like {}",
+                        f.codes.width(),
+                        f.codes.height(),
+                        w,
+                        h,
+                        f0.path.display()
+                    ),
+                ));
+            }
+            if f.codes.n_channels() != c {
+                return Err(Error::input(
+                    &f.path,
+                    format!(
+                        "frame has {} channel(s), expected {} like {}",
+                        f.codes.n_channels(),
+                        c,
+                        f0.path.display()
+                    ),
+                ));
+            }
+            if f.bit_depth != bits {
+                return Err(Error::input(
+                    &f.path,
+                    format!(
+                        "frame is {}-bit, expected {}-bit like {}",
+                        f.bit_depth,
+                        bits,
+                        f0.path.display()
+                    ),
+                ));
+            }
+        }
+        for f in &frames {
+            if !(f.exposure.is_finite() && f.exposure > 0.0) {
+                return Err(Error::input(
+                    &f.path,
+                    format!("exposure {} is not a positive number", f.exposure),
+                ));
+            }
+        }
+        frames.sort_by(|a, b| a.exposure.total_cmp(&b.exposure));
+        for pair in frames.windows(2) {
+            let (a, b) = (&pair[0], &pair[1]);
+            if (b.exposure / a.exposure) < 1.0 + 1e-6 {
+                return Err(Error::Bracket(format!(
+                    "{} and {} have the same exposure ({} s); a bracket needs distinct exposures",
+                    a.path.display(),
+                    b.path.display(),
+                    a.time.0
+                )));
+            }
+        }
+        Ok(Bracket { frames })
+    }
+
+    /// Frames, short to long exposure.
+    pub fn frames(&self) -> &[Frame] {
+        &self.frames
+    }
+    /// Mutable frames (for warping in place); sizes must not change.
+    pub fn frames_mut(&mut self) -> &mut [Frame] {
+        &mut self.frames
+    }
+    pub fn len(&self) -> usize {
+        self.frames.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.frames.is_empty()
+    }
+    pub fn width(&self) -> usize {
+        self.frames[0].codes.width()
+    }
+    pub fn height(&self) -> usize {
+        self.frames[0].codes.height()
+    }
+    pub fn n_channels(&self) -> usize {
+        self.frames[0].codes.n_channels()
+    }
+    /// Relative exposures, short to long.
+    pub fn exposures(&self) -> Vec<f64> {
+        self.frames.iter().map(|f| f.exposure).collect()
+    }
+    /// The default reference: the middle exposure (index `len / 2` in sorted order).
+    pub fn default_reference(&self) -> usize {
+        self.frames.len() / 2
+    }
+}

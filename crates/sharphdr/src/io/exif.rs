@@ -1,0 +1,1 @@
+//! EXIF: exposure time, aperture, ISO, camera and lens.

@@ -1,0 +1,1 @@
+//! The Debevec-Malik least-squares system.

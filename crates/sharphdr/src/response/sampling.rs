@@ -1,0 +1,1 @@
+//! Choosing sample pixels: flat, unclipped, valid in every frame, spread over the codes.

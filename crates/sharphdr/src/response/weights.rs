@@ -1,0 +1,1 @@
+//! Weighting functions of codes.

@@ -1,0 +1,1 @@
+//! The forward model of a hand-held bracket (tests, benches, `simulate`).
