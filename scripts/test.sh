@@ -1,0 +1,22 @@
+#!/usr/bin/env bash
+# The test command: installs what a fresh machine lacks, then runs every test.
+# Usage: bash scripts/test.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+# Python is only used for cross-checks against the independent scorer in ../shared/eval
+# (tests skip with a message where it is missing).
+if command -v python3 >/dev/null; then
+  python3 -c "import numpy, scipy, cv2, skimage, OpenEXR, piexif" 2>/dev/null ||
+    python3 -m pip install --quiet numpy scipy opencv-python-headless openexr scikit-image piexif ||
+    echo "warning: could not install the Python cross-check packages; those tests will skip" >&2
+fi
+# The synthetic evaluation brackets (real HDR images, curves and kernels from ../shared/data),
+# used by the end-to-end tests; built once, reused.
+EVAL_DEV="${SHARPHDR_EVAL_DEV:-$PWD/target/evalout/dev}"
+if [ -d ../shared/eval ] && python3 -c "import cv2, OpenEXR, piexif, scipy" 2>/dev/null; then
+  if [ ! -f "$EVAL_DEV/.complete" ]; then
+    (cd ../shared/eval && python3 bench.py build dev "$EVAL_DEV" >/dev/null) && touch "$EVAL_DEV/.complete"
+  fi
+  export SHARPHDR_EVAL_DEV="$EVAL_DEV"
+fi
+cargo test --workspace --all-targets
