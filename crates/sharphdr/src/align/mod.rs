@@ -3,10 +3,12 @@
 //! with a validity mask.
 
 pub mod mtb;
+pub mod refine;
 pub mod rigid;
 
-use crate::error::Result;
-use crate::image::Plane;
+use crate::error::{Error, Result};
+use crate::image::{Image, Plane};
+use rayon::prelude::*;
 
 pub use rigid::warp;
 
@@ -44,13 +46,211 @@ impl Default for AlignParams {
     }
 }
 
+/// The grey plane alignment works on: green for RGB, the only channel for grey (a copy of
+/// [`Image::guide_channel`]).
+pub fn to_grey(img: &Image) -> Plane<f32> {
+    img.guide_channel().clone()
+}
+
+/// Smallest image side accepted by [`estimate`], pixels.
+pub const MIN_SIDE: usize = 16;
+/// The coarsest bitmap level keeps at least this many pixels on its shorter side.
+const COARSE_MIN_SIDE: usize = 48;
+/// The refinement's finest level has at most this many pixels (a 2000x1500 frame is refined
+/// at half resolution: its accuracy there is still a small fraction of a full pixel).
+const REFINE_MAX_PIXELS: usize = 1_300_000;
+/// Smoothing of the finest refinement level, full-resolution pixels (measured on the dev
+/// brackets: frames with different blur agree best at a scale of a few pixels).
+const REFINE_SIGMA_FULL: f64 = 3.0;
+/// Smoothing of the coarser refinement levels, level pixels.
+const REFINE_SIGMA_COARSE: f64 = 1.0;
+
 /// Estimates the motion of `moving` against `reference`, both grey code planes in `[0, 255]`
-/// of the same size.
+/// of the same size (see [`Transform`] for the convention).
+///
+/// Coarse to fine: at the coarsest level of a box pyramid, a full search over integer shifts
+/// within `max_shift_px` and rotations within `max_rotation_deg` (angle step about one pixel of
+/// arc at the image corner) of the XOR cost of median-threshold bitmaps with exclusion bitmaps;
+/// at each finer level a search of +-1 pixel and +-1 angle step around the doubled estimate.
+/// Then, when `subpixel`, Gauss-Newton refinement of `(dx, dy, theta)` on histogram-matched,
+/// smoothed planes with clipped pixels masked. Errors: planes of different sizes, a side
+/// below [`MIN_SIDE`], parameters out of range.
 pub fn estimate(
     reference: &Plane<f32>,
     moving: &Plane<f32>,
     params: &AlignParams,
 ) -> Result<Transform> {
-    let _ = (reference, moving, params);
-    todo!("align helper")
+    let (w, h) = (reference.width(), reference.height());
+    if moving.width() != w || moving.height() != h {
+        return Err(Error::Bracket(format!(
+            "cannot align a {}x{} frame to a {}x{} reference (expected equal sizes)",
+            moving.width(),
+            moving.height(),
+            w,
+            h
+        )));
+    }
+    if w < MIN_SIDE || h < MIN_SIDE {
+        return Err(Error::Numerical(format!(
+            "image {w}x{h} too small to align (expected at least {MIN_SIDE}x{MIN_SIDE})"
+        )));
+    }
+    if params.max_shift_px > 1024 {
+        return Err(Error::InvalidParameter(format!(
+            "invalid max_shift_px {} (expected 0..=1024)",
+            params.max_shift_px
+        )));
+    }
+    if !(0.0..=10.0).contains(&params.max_rotation_deg) {
+        return Err(Error::InvalidParameter(format!(
+            "invalid max_rotation_deg {} (expected 0..=10)",
+            params.max_rotation_deg
+        )));
+    }
+    // sanitize: NaN codes would poison the bitmaps and the histogram
+    let clean = |p: &Plane<f32>| {
+        p.map(|v| {
+            if v.is_finite() {
+                v.clamp(0.0, 255.0)
+            } else {
+                0.0
+            }
+        })
+    };
+    let reference = clean(reference);
+    let moving = clean(moving);
+
+    let mut levels = 0;
+    while (w.min(h) >> (levels + 1)) >= COARSE_MIN_SIDE && levels < 8 {
+        levels += 1;
+    }
+    let mut refine_end = 0;
+    while (w >> refine_end) * (h >> refine_end) > REFINE_MAX_PIXELS && refine_end < levels {
+        refine_end += 1;
+    }
+    let refine_start = (refine_end + 2).min(levels);
+    let mtb_end = if params.subpixel { refine_start } else { 0 };
+
+    let ref_pyr = mtb::pyramid(&reference, levels);
+    let mov_pyr = mtb::pyramid(&moving, levels);
+
+    // ---- bitmap search, coarse to fine ----
+    let mut t = Transform::default();
+    for l in (mtb_end..=levels).rev() {
+        let (rp, mp) = (&ref_pyr[l], &mov_pyr[l]);
+        let rm = mtb::Mtb::new(rp);
+        let radius = 0.5 * ((rp.width().pow(2) + rp.height().pow(2)) as f64).sqrt();
+        let step = (1.0 / radius.max(1.0)).to_degrees();
+        let scale = (1u64 << l) as f64;
+        let (angles, shifts): (Vec<f64>, Vec<(i64, i64)>) = if l == levels {
+            let n = (params.max_rotation_deg / step).ceil() as i64;
+            let angles = (-n..=n)
+                .map(|k| (k as f64 * step).clamp(-params.max_rotation_deg, params.max_rotation_deg))
+                .collect();
+            let r = (params.max_shift_px as f64 / scale).ceil() as i64 + 1;
+            let r = r.min(rp.width().max(rp.height()) as i64 / 2);
+            let shifts = (-r..=r)
+                .flat_map(|y| (-r..=r).map(move |x| (x, y)))
+                .collect();
+            (angles, shifts)
+        } else {
+            let angles = (-1..=1)
+                .map(|k| {
+                    (t.theta_deg + k as f64 * step)
+                        .clamp(-params.max_rotation_deg, params.max_rotation_deg)
+                })
+                .collect();
+            let shifts = (-1..=1)
+                .flat_map(|y| (-1..=1).map(move |x| (x, y)))
+                .collect();
+            (angles, shifts)
+        };
+        // for each angle: the moving level rotated, then the best shift s' of it; the motion's
+        // shift is d = A s' (see rigid::rotate_nearest_nan)
+        let centre_d = (t.dx / scale, t.dy / scale);
+        let results: Vec<(f64, f64, f64, f64)> = angles
+            .par_iter()
+            .map(|&th| {
+                let rot = rigid::rotate_nearest_nan(mp, th);
+                let mm = mtb::Mtb::new(&rot);
+                let (s, c) = th.to_radians().sin_cos();
+                // s' = A^T d
+                let bx = (c * centre_d.0 - s * centre_d.1).round() as i64;
+                let by = (s * centre_d.0 + c * centre_d.1).round() as i64;
+                let mut best = (f64::INFINITY, 0.0, 0.0);
+                for &(ox, oy) in &shifts {
+                    let (sx, sy) = (bx + ox, by + oy);
+                    let (d, n) = mtb::xor_cost(&rm, &mm, sx, sy);
+                    // too little overlap: not a candidate
+                    let cost = if n < (rp.len() as u64 / 20).max(16) {
+                        f64::INFINITY
+                    } else {
+                        d as f64 / n as f64
+                    };
+                    if cost < best.0 {
+                        best = (cost, sx as f64, sy as f64);
+                    }
+                }
+                let (sx, sy) = (best.1, best.2);
+                (best.0, c * sx + s * sy, -s * sx + c * sy, th)
+            })
+            .collect();
+        let mut best = (f64::INFINITY, centre_d.0, centre_d.1, t.theta_deg);
+        for r in results {
+            if r.0 < best.0 {
+                best = r;
+            }
+        }
+        t = Transform {
+            dx: best.1 * scale,
+            dy: best.2 * scale,
+            theta_deg: best.3,
+        };
+    }
+    if !params.subpixel {
+        return Ok(t);
+    }
+
+    // ---- Gauss-Newton refinement, coarse to fine ----
+    let lut = refine::histogram_lut(&ref_pyr[refine_end], &mov_pyr[refine_end]);
+    let usable = |p: &Plane<f32>| {
+        p.map(|v| {
+            if v > mtb::CLIP_LOW && v < mtb::CLIP_HIGH {
+                1.0f32
+            } else {
+                0.0
+            }
+        })
+    };
+    let coarse_t = t;
+    for l in (refine_end..=refine_start).rev() {
+        let scale = (1u64 << l) as f64;
+        let sigma = if l == refine_end {
+            (REFINE_SIGMA_FULL / scale).max(0.5)
+        } else {
+            REFINE_SIGMA_COARSE
+        };
+        let level = refine::Level::new(
+            &ref_pyr[l],
+            &usable(&ref_pyr[l]),
+            &refine::apply_lut(&mov_pyr[l], &lut),
+            &usable(&mov_pyr[l]),
+            scale,
+            (w, h),
+            sigma,
+        );
+        if let Some(r) = level.refine(t, 30) {
+            t = r;
+        }
+    }
+    // a refinement that wandered far from the bitmap result is not trusted
+    let coarse_px = (1u64 << refine_start) as f64;
+    if (t.dx - coarse_t.dx).abs() > 3.0 * coarse_px
+        || (t.dy - coarse_t.dy).abs() > 3.0 * coarse_px
+        || (t.theta_deg - coarse_t.theta_deg).abs() > 1.0
+        || t.theta_deg.abs() > params.max_rotation_deg + 0.5
+    {
+        t = coarse_t;
+    }
+    Ok(t)
 }

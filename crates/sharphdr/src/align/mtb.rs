@@ -1,1 +1,226 @@
-//! Median-threshold and exclusion bitmaps, pyramids, XOR cost.
+//! Median-threshold and exclusion bitmaps (Ward 2003), pyramids, XOR cost.
+//!
+//! A [`Mtb`] holds two packed bitmaps of one grey plane: the threshold bitmap (1 where the value
+//! is above the plane's median) and the validity bitmap (1 where the pixel takes part: inside the
+//! frame, farther than [`EXCLUSION_CODES`] from the median, and not clipped). Rows are packed
+//! into `u64` words, bit `j` of word `i` being pixel `x = 64 i + j`; the bits past the row's end
+//! are 0 in both bitmaps.
+
+use crate::image::Plane;
+
+/// Pixels within this many codes of the median are excluded (Ward's exclusion bitmap; his
+/// default is 4).
+pub const EXCLUSION_CODES: f32 = 4.0;
+/// Values at or below this code count as clipped (black) and are excluded.
+pub const CLIP_LOW: f32 = 3.0;
+/// Values at or above this code count as clipped (white) and are excluded.
+pub const CLIP_HIGH: f32 = 252.0;
+
+/// Halves a plane by 2x2 box averaging (odd last row/column dropped). Level pixel `i` covers
+/// pixels `2i` and `2i + 1`. NaN (outside) propagates.
+pub fn downsample(p: &Plane<f32>) -> Plane<f32> {
+    let (w, h) = (p.width() / 2, p.height() / 2);
+    Plane::from_fn(w, h, |x, y| {
+        0.25 * (p.get(2 * x, 2 * y)
+            + p.get(2 * x + 1, 2 * y)
+            + p.get(2 * x, 2 * y + 1)
+            + p.get(2 * x + 1, 2 * y + 1))
+    })
+}
+
+/// A box pyramid: `[p, p/2, p/4, ...]`, `levels + 1` planes.
+pub fn pyramid(p: &Plane<f32>, levels: usize) -> Vec<Plane<f32>> {
+    let mut v = vec![p.clone()];
+    for _ in 0..levels {
+        let next = downsample(v.last().expect("non-empty"));
+        v.push(next);
+    }
+    v
+}
+
+/// Median of the finite values of `p` that are not clipped, on a 1024-bin histogram of
+/// `[0, 256)`; 127.5 when there is no such value.
+pub fn median(p: &Plane<f32>) -> f32 {
+    let mut hist = [0u64; 1024];
+    let mut n = 0u64;
+    for &v in p.data() {
+        if v.is_finite() && v > CLIP_LOW && v < CLIP_HIGH {
+            hist[((v * 4.0) as usize).min(1023)] += 1;
+            n += 1;
+        }
+    }
+    if n == 0 {
+        return 127.5;
+    }
+    let half = n.div_ceil(2);
+    let mut acc = 0u64;
+    for (i, &c) in hist.iter().enumerate() {
+        acc += c;
+        if acc >= half {
+            return (i as f32 + 0.5) / 4.0;
+        }
+    }
+    127.5
+}
+
+/// Threshold and validity bitmaps of one plane, packed in `u64` words per row.
+#[derive(Clone, Debug)]
+pub struct Mtb {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Words per row.
+    pub wpr: usize,
+    /// 1 where the value is above the median.
+    pub thr: Vec<u64>,
+    /// 1 where the pixel takes part in the cost.
+    pub valid: Vec<u64>,
+}
+
+impl Mtb {
+    /// Bitmaps of `p`; NaN values mark pixels outside the frame (never valid).
+    pub fn new(p: &Plane<f32>) -> Mtb {
+        let (w, h) = (p.width(), p.height());
+        let wpr = w.div_ceil(64).max(1);
+        let med = median(p);
+        let mut thr = vec![0u64; wpr * h];
+        let mut valid = vec![0u64; wpr * h];
+        for y in 0..h {
+            let row = p.row(y);
+            for (x, &v) in row.iter().enumerate() {
+                let (wi, b) = (y * wpr + x / 64, x % 64);
+                if v > med {
+                    thr[wi] |= 1u64 << b;
+                }
+                if v.is_finite()
+                    && (v - med).abs() > EXCLUSION_CODES
+                    && v > CLIP_LOW
+                    && v < CLIP_HIGH
+                {
+                    valid[wi] |= 1u64 << b;
+                }
+            }
+        }
+        Mtb {
+            width: w,
+            height: h,
+            wpr,
+            thr,
+            valid,
+        }
+    }
+
+    /// Word `i` of row `y` of `bits` shifted so that bit `j` holds pixel `64 i + j + sx`
+    /// (0 outside the row).
+    #[inline]
+    fn shifted_word(&self, bits: &[u64], y: usize, i: usize, sx: i64) -> u64 {
+        let q = sx.div_euclid(64);
+        let r = sx.rem_euclid(64) as u32;
+        let row = &bits[y * self.wpr..(y + 1) * self.wpr];
+        let get = |k: i64| -> u64 {
+            if k >= 0 && (k as usize) < self.wpr {
+                row[k as usize]
+            } else {
+                0
+            }
+        };
+        let k = i as i64 + q;
+        if r == 0 {
+            get(k)
+        } else {
+            (get(k) >> r) | (get(k + 1) << (64 - r))
+        }
+    }
+}
+
+/// XOR cost of `reference` against `moving` displaced by `(sx, sy)`: pixel p of the reference
+/// is compared with pixel `p + (sx, sy)` of `moving`. Returns (differing pixels, compared
+/// pixels); only pixels valid in both count, pixels falling outside `moving` do not.
+pub fn xor_cost(reference: &Mtb, moving: &Mtb, sx: i64, sy: i64) -> (u64, u64) {
+    let (mut diff, mut count) = (0u64, 0u64);
+    let h = reference.height.min(moving.height) as i64;
+    for y in 0..h {
+        let ym = y + sy;
+        if ym < 0 || ym >= moving.height as i64 {
+            continue;
+        }
+        let (y, ym) = (y as usize, ym as usize);
+        for i in 0..reference.wpr {
+            let rv = reference.valid[y * reference.wpr + i];
+            if rv == 0 {
+                continue;
+            }
+            let mv = moving.shifted_word(&moving.valid, ym, i, sx);
+            let both = rv & mv;
+            if both == 0 {
+                continue;
+            }
+            let rt = reference.thr[y * reference.wpr + i];
+            let mt = moving.shifted_word(&moving.thr, ym, i, sx);
+            diff += ((rt ^ mt) & both).count_ones() as u64;
+            count += both.count_ones() as u64;
+        }
+    }
+    (diff, count)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(reference: &Plane<f32>, moving: &Plane<f32>, sx: i64, sy: i64) -> (u64, u64) {
+        let (a, b) = (Mtb::new(reference), Mtb::new(moving));
+        let bit =
+            |m: &Mtb, bits: &[u64], x: usize, y: usize| (bits[y * m.wpr + x / 64] >> (x % 64)) & 1;
+        let (mut d, mut c) = (0, 0);
+        for y in 0..reference.height() {
+            for x in 0..reference.width() {
+                let (xm, ym) = (x as i64 + sx, y as i64 + sy);
+                if xm < 0 || ym < 0 || xm >= moving.width() as i64 || ym >= moving.height() as i64 {
+                    continue;
+                }
+                let (xm, ym) = (xm as usize, ym as usize);
+                if bit(&a, &a.valid, x, y) == 1 && bit(&b, &b.valid, xm, ym) == 1 {
+                    c += 1;
+                    d += bit(&a, &a.thr, x, y) ^ bit(&b, &b.thr, xm, ym);
+                }
+            }
+        }
+        (d, c)
+    }
+
+    #[test]
+    fn packed_cost_matches_naive() {
+        // a pseudo-random plane, 150 px wide so rows span three words with a partial last word
+        let mut s = 12345u32;
+        let mut rnd = || {
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            (s >> 8) as f32 / (1u32 << 24) as f32 * 255.0
+        };
+        let a = Plane::from_fn(150, 40, |_, _| rnd());
+        let b = Plane::from_fn(150, 40, |_, _| rnd());
+        for &(sx, sy) in &[
+            (0, 0),
+            (1, 0),
+            (-1, 2),
+            (63, -3),
+            (64, 1),
+            (-65, 0),
+            (70, 5),
+            (-149, 0),
+        ] {
+            assert_eq!(
+                xor_cost(&Mtb::new(&a), &Mtb::new(&b), sx, sy),
+                naive(&a, &b, sx, sy),
+                "{sx},{sy}"
+            );
+        }
+    }
+
+    #[test]
+    fn median_of_ramp() {
+        let p = Plane::from_fn(100, 1, |x, _| 50.0 + x as f32);
+        assert!((median(&p) - 99.5).abs() <= 0.5);
+    }
+}

@@ -1,11 +1,154 @@
 //! Rigid transforms and warping.
+//!
+//! Convention (OpenCV's `getRotationMatrix2D`, y down): a scene point at pixel p of the
+//! reference appears in the frame at `A (p - c) + c + (dx, dy)`, `c = ((w-1)/2, (h-1)/2)`,
+//! `A = [[cos t, sin t], [-sin t, cos t]]`.
+
 use super::Transform;
 use crate::image::{Image, Plane};
+use rayon::prelude::*;
+
+/// The affine map p -> `A (p - c) + c + (dx, dy)` of `t` for a `w` x `h` image, as
+/// `(m00, m01, m02, m10, m11, m12)`: `x' = m00 x + m01 y + m02`, `y' = m10 x + m11 y + m12`.
+pub fn matrix(t: &Transform, w: usize, h: usize) -> [f64; 6] {
+    let (s, c) = t.theta_deg.to_radians().sin_cos();
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    [
+        c,
+        s,
+        cx + t.dx - c * cx - s * cy,
+        -s,
+        c,
+        cy + t.dy + s * cx - c * cy,
+    ]
+}
+
+/// True when `t` is exactly the identity.
+pub fn is_identity(t: &Transform) -> bool {
+    t.dx == 0.0 && t.dy == 0.0 && t.theta_deg == 0.0
+}
+
+/// Samples `p` bilinearly at `(x, y)`; `None` outside `[0, w-1] x [0, h-1]` (a margin of
+/// 1e-6 px absorbs rounding).
+#[inline]
+fn bilinear(p: &Plane<f32>, x: f64, y: f64) -> Option<f32> {
+    const EPS: f64 = 1e-6;
+    let (w, h) = (p.width(), p.height());
+    if !(x >= -EPS && y >= -EPS && x <= w as f64 - 1.0 + EPS && y <= h as f64 - 1.0 + EPS) {
+        return None;
+    }
+    let x = x.clamp(0.0, w as f64 - 1.0);
+    let y = y.clamp(0.0, h as f64 - 1.0);
+    let x0 = (x.floor() as usize).min(w.saturating_sub(2));
+    let y0 = (y.floor() as usize).min(h.saturating_sub(2));
+    let fx = (x - x0 as f64) as f32;
+    let fy = (y - y0 as f64) as f32;
+    let x1 = (x0 + 1).min(w - 1);
+    let y1 = (y0 + 1).min(h - 1);
+    let d = p.data();
+    let (a, b) = (d[y0 * w + x0], d[y0 * w + x1]);
+    let (c, e) = (d[y1 * w + x0], d[y1 * w + x1]);
+    // written so that fx = 0 (fy = 0) returns the left (top) value exactly
+    let top = if fx == 0.0 { a } else { a + (b - a) * fx };
+    let bot = if fx == 0.0 { c } else { c + (e - c) * fx };
+    Some(if fy == 0.0 {
+        top
+    } else {
+        top + (bot - top) * fy
+    })
+}
 
 /// Resamples `img` (a frame) into the reference geometry: output pixel p takes the frame's
-/// value at `A (p - c) + c + (dx, dy)`. Returns the warped image and a validity mask (1 where
-/// the sample came from inside the frame, 0 elsewhere; such pixels hold 0).
+/// value at `A (p - c) + c + (dx, dy)` (bilinear). Returns the warped image and a validity mask
+/// (1 where the sample came from inside the frame, 0 elsewhere; such pixels hold 0). The
+/// identity returns `img` unchanged, bit for bit. Parallel over rows.
 pub fn warp(img: &Image, t: &Transform) -> (Image, Plane<u8>) {
-    let _ = (img, t);
-    todo!("align helper")
+    let (w, h) = (img.width(), img.height());
+    if is_identity(t) {
+        return (img.clone(), Plane::filled(w, h, 1u8));
+    }
+    let m = matrix(t, w, h);
+    let mut mask = Plane::<u8>::new(w, h);
+    mask.data_mut()
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, v) in row.iter_mut().enumerate() {
+                let (xf, yf) = (x as f64, y as f64);
+                let sx = m[0] * xf + m[1] * yf + m[2];
+                let sy = m[3] * xf + m[4] * yf + m[5];
+                *v = u8::from(bilinear(&img.channels[0], sx, sy).is_some());
+            }
+        });
+    let channels = img
+        .channels
+        .iter()
+        .map(|p| {
+            let mut out = Plane::<f32>::new(w, h);
+            out.data_mut()
+                .par_chunks_mut(w.max(1))
+                .enumerate()
+                .for_each(|(y, row)| {
+                    for (x, v) in row.iter_mut().enumerate() {
+                        let (xf, yf) = (x as f64, y as f64);
+                        let sx = m[0] * xf + m[1] * yf + m[2];
+                        let sy = m[3] * xf + m[4] * yf + m[5];
+                        *v = bilinear(p, sx, sy).unwrap_or(0.0);
+                    }
+                });
+            out
+        })
+        .collect();
+    (Image { channels }, mask)
+}
+
+/// Warps one plane (bilinear), NaN where the sample falls outside. Used by the estimator.
+pub fn warp_plane_nan(p: &Plane<f32>, t: &Transform) -> Plane<f32> {
+    let (w, h) = (p.width(), p.height());
+    let m = matrix(t, w, h);
+    let mut out = Plane::<f32>::new(w, h);
+    out.data_mut()
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, v) in row.iter_mut().enumerate() {
+                let (xf, yf) = (x as f64, y as f64);
+                let sx = m[0] * xf + m[1] * yf + m[2];
+                let sy = m[3] * xf + m[4] * yf + m[5];
+                *v = bilinear(p, sx, sy).unwrap_or(f32::NAN);
+            }
+        });
+    out
+}
+
+/// Rotates one plane about its centre by nearest-neighbour sampling (`t`'s shift ignored),
+/// NaN outside. Used by the bitmap search.
+pub fn rotate_nearest_nan(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
+    let (w, h) = (p.width(), p.height());
+    let m = matrix(
+        &Transform {
+            dx: 0.0,
+            dy: 0.0,
+            theta_deg,
+        },
+        w,
+        h,
+    );
+    let mut out = Plane::<f32>::new(w, h);
+    out.data_mut()
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, v) in row.iter_mut().enumerate() {
+                let (xf, yf) = (x as f64, y as f64);
+                let sx = (m[0] * xf + m[1] * yf + m[2]).round();
+                let sy = (m[3] * xf + m[4] * yf + m[5]).round();
+                *v = if sx >= 0.0 && sy >= 0.0 && sx < w as f64 && sy < h as f64 {
+                    p.get(sx as usize, sy as usize)
+                } else {
+                    f32::NAN
+                };
+            }
+        });
+    out
 }
