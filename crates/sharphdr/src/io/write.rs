@@ -1,7 +1,12 @@
-//! Writing HDR results and 8-bit previews, atomically.
-use crate::error::Result;
+//! Writing HDR results (OpenEXR, Radiance RGBE, PFM) and 8-bit previews (PNG, JPEG),
+//! atomically: every writer goes through [`atomic_write`], so a failed or interrupted write
+//! never leaves a partial file at the destination.
+use crate::error::{Error, Result};
 use crate::image::Image;
-use std::path::Path;
+use rayon::prelude::*;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 /// HDR file formats, chosen by extension.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -14,31 +19,445 @@ pub enum HdrFormat {
     Pfm,
 }
 
+/// The extensions [`HdrFormat::from_path`] accepts, for messages.
+pub const HDR_EXTENSIONS: &str = ".exr, .hdr, .pfm";
+
+impl HdrFormat {
+    /// The format named by `path`'s extension (case-insensitive); [`Error::InvalidParameter`]
+    /// naming the path and the allowed list otherwise.
+    pub fn from_path(path: &Path) -> Result<Self> {
+        let ext = path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase());
+        match ext.as_deref() {
+            Some("exr") => Ok(HdrFormat::Exr),
+            Some("hdr") => Ok(HdrFormat::Radiance),
+            Some("pfm") => Ok(HdrFormat::Pfm),
+            _ => Err(Error::InvalidParameter(format!(
+                "{}: unknown HDR output format; expected one of {HDR_EXTENSIONS}",
+                path.display()
+            ))),
+        }
+    }
+}
+
 /// Options for [`write_radiance`].
 #[derive(Clone, Debug, Default)]
 pub struct WriteOptions {
-    /// Write 32-bit float EXR instead of half.
+    /// Write 32-bit float EXR instead of half (default false: half, 11-bit mantissa, range
+    /// about 6e-8 to 65504). Ignored by .hdr (always RGBE) and .pfm (always 32-bit).
     pub float32: bool,
-    /// Text attributes for formats that carry them (EXR header).
+    /// Text attributes for formats that carry them (EXR header), e.g. `("software",
+    /// "sharphdr 0.1")`, `("exposures", "1/8 1 8")`. Keys `software`, `comments` and `owner`
+    /// fill the standard EXR attributes of those names; others become custom text attributes.
+    /// Ignored by .hdr and .pfm.
     pub attributes: Vec<(String, String)>,
 }
 
-/// Writes `path` atomically: `f` writes a temporary file in the same folder, which is renamed
-/// over `path` only when `f` succeeds; on failure nothing is left behind.
+static TMP_COUNTER: AtomicUsize = AtomicUsize::new(0);
+
+/// Writes `path` atomically: `f` writes a temporary file in the same folder
+/// (`.<name>.tmp-<pid>-<counter>`), which is renamed over `path` only when `f` succeeds; on
+/// failure the temporary file is removed and the error returned, so nothing is ever left
+/// half-written. A missing or read-only folder gives [`Error::Io`] naming `path`. (No fsync:
+/// this protects against failures of the process, not against power loss.)
 pub fn atomic_write(path: &Path, f: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    let _ = (path, f);
-    todo!("io helper")
+    let name = path
+        .file_name()
+        .ok_or_else(|| Error::InvalidParameter(format!("{}: not a file path", path.display())))?;
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    if !dir.is_dir() {
+        return Err(Error::io(
+            path,
+            std::io::Error::new(
+                std::io::ErrorKind::NotFound,
+                format!("cannot write: folder {} does not exist", dir.display()),
+            ),
+        ));
+    }
+    let tmp = dir.join(format!(
+        ".{}.tmp-{}-{}",
+        name.to_string_lossy(),
+        std::process::id(),
+        TMP_COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let cleanup = |e: Error| -> Error {
+        let _ = std::fs::remove_file(&tmp);
+        match e {
+            // name the destination, not the temporary file
+            Error::Io { path: p, source } if p == tmp => Error::io(path, source),
+            e => e,
+        }
+    };
+    f(&tmp).map_err(cleanup)?;
+    std::fs::rename(&tmp, path).map_err(|e| cleanup(Error::io(path, e)))
 }
 
-/// Writes a radiance image; the format comes from the extension (.exr, .hdr, .pfm).
+/// Creates `tmp` and runs `body` on a buffered writer, flushing at the end.
+fn with_file(tmp: &Path, body: impl FnOnce(&mut dyn Write) -> std::io::Result<()>) -> Result<()> {
+    let file = std::fs::File::create(tmp).map_err(|e| Error::io(tmp, e))?;
+    let mut w = std::io::BufWriter::with_capacity(1 << 20, file);
+    body(&mut w).map_err(|e| Error::io(tmp, e))?;
+    w.flush().map_err(|e| Error::io(tmp, e))
+}
+
+/// R, G, B planes of `img` (a grey image gives its one plane three times).
+fn rgb_planes(img: &Image) -> [&[f32]; 3] {
+    let c = &img.channels;
+    if c.len() >= 3 {
+        [c[0].data(), c[1].data(), c[2].data()]
+    } else {
+        [c[0].data(), c[0].data(), c[0].data()]
+    }
+}
+
+/// Writes a radiance image; the format comes from the extension (.exr, .hdr, .pfm, any
+/// case). Grey images are written as RGB with the channel repeated (EXR, HDR) or as a grey
+/// `Pf` map (PFM). Values are written as they are, except in .hdr, which cannot hold
+/// negative or non-finite values (negatives and NaN become 0, +inf the largest RGBE value).
 pub fn write_radiance(path: &Path, img: &Image, opts: &WriteOptions) -> Result<()> {
-    let _ = (path, img, opts);
-    todo!("io helper")
+    let fmt = HdrFormat::from_path(path)?;
+    if img.width() == 0 || img.height() == 0 {
+        return Err(Error::InvalidParameter(format!(
+            "{}: cannot write an empty {}x{} image",
+            path.display(),
+            img.width(),
+            img.height()
+        )));
+    }
+    atomic_write(path, |tmp| match fmt {
+        HdrFormat::Exr => write_exr(tmp, img, opts),
+        HdrFormat::Radiance => with_file(tmp, |w| write_rgbe(w, img)),
+        HdrFormat::Pfm => with_file(tmp, |w| write_pfm(w, img)),
+    })
 }
 
-/// Writes an 8-bit RGB image (interleaved, `width * height * 3` bytes) as PNG or JPEG by
-/// extension.
+/// The EXR compression: ZIP over 16 scan lines. Measured on a 2000x1500 RGB half image on
+/// this 2-core machine, ZIP16 was the best trade-off between write time and size (see the
+/// io module's tests / report); PIZ is similar in size but slower to write here.
+const EXR_COMPRESSION: exr::compression::Compression = exr::compression::Compression::ZIP16;
+
+fn exr_text(s: &str) -> exr::meta::attribute::Text {
+    exr::meta::attribute::Text::from_slice_unchecked(s.as_bytes())
+}
+
+fn write_exr(tmp: &Path, img: &Image, opts: &WriteOptions) -> Result<()> {
+    write_exr_with(tmp, img, opts, EXR_COMPRESSION)
+}
+
+/// EXR writer with a chosen compression (public for benchmarks).
+#[doc(hidden)]
+pub fn write_exr_with(
+    tmp: &Path,
+    img: &Image,
+    opts: &WriteOptions,
+    compression: exr::compression::Compression,
+) -> Result<()> {
+    use exr::image::{AnyChannel, AnyChannels, Encoding, FlatSamples, Layer};
+    use exr::meta::attribute::AttributeValue;
+    use exr::meta::header::LayerAttributes;
+    use half::slice::HalfFloatSliceExt;
+
+    let (w, h) = (img.width(), img.height());
+    let planes = rgb_planes(img);
+    let samples = |p: &[f32]| -> FlatSamples {
+        if opts.float32 {
+            FlatSamples::F32(p.to_vec())
+        } else {
+            let mut v = vec![half::f16::ZERO; p.len()];
+            v.convert_from_f32_slice(p);
+            FlatSamples::F16(v)
+        }
+    };
+    let list: Vec<(&str, &[f32])> = vec![("R", planes[0]), ("G", planes[1]), ("B", planes[2])];
+    let converted: Vec<AnyChannel<FlatSamples>> = list
+        .par_iter()
+        .map(|(n, p)| AnyChannel::new(*n, samples(p)))
+        .collect();
+    let channels = AnyChannels::sort(converted.into_iter().collect());
+
+    let mut attrs = LayerAttributes::default();
+    for (k, v) in &opts.attributes {
+        match k.as_str() {
+            "software" => attrs.software_name = Some(exr_text(v)),
+            "comments" => attrs.comments = Some(exr_text(v)),
+            "owner" => attrs.owner = Some(exr_text(v)),
+            _ => {
+                attrs
+                    .other
+                    .insert(exr_text(k), AttributeValue::Text(exr_text(v)));
+            }
+        }
+    }
+    let encoding = Encoding {
+        compression,
+        blocks: exr::image::Blocks::ScanLines,
+        line_order: exr::meta::attribute::LineOrder::Increasing,
+    };
+    let layer = Layer::new((w, h), attrs, encoding, channels);
+    let image = exr::image::Image::from_layer(layer);
+    use exr::image::write::WritableImage;
+    image.write().to_file(tmp).map_err(|e| match e {
+        exr::error::Error::Io(io) => Error::io(tmp, io),
+        e => Error::io(
+            tmp,
+            std::io::Error::other(format!("cannot write OpenEXR: {e}")),
+        ),
+    })
+}
+
+/// Largest value an RGBE pixel holds here (mantissa 255, exponent 127).
+const RGBE_MAX: f32 = 1.69e38;
+
+/// One pixel as RGBE (Ward's convention: mantissas `floor(x * 256 / 2^e)`, `e` the exponent
+/// of the largest component, `v = m * 2^e` with `m` in `[0.5, 1)`).
+#[inline]
+pub(crate) fn to_rgbe(r: f32, g: f32, b: f32) -> [u8; 4] {
+    let clean = |x: f32| if x > 0.0 { x.min(RGBE_MAX) } else { 0.0 }; // NaN -> 0
+    let (r, g, b) = (clean(r), clean(g), clean(b));
+    let v = r.max(g).max(b);
+    if v < 1e-32 {
+        return [0, 0, 0, 0];
+    }
+    // exponent e with v / 2^e in [0.5, 1): from the float's bits (v is normal here)
+    let mut e = ((v.to_bits() >> 23) & 0xFF) as i32 - 126;
+    let mut scale = 256.0 * (-(e as f32)).exp2();
+    if v * scale >= 256.0 {
+        e += 1;
+        scale *= 0.5;
+    }
+    let q = |x: f32| ((x * scale) as u32).min(255) as u8;
+    [q(r), q(g), q(b), (e + 128) as u8]
+}
+
+/// Radiance RLE of one channel of one scan line (Greg Ward's `rgbe.c` scheme: runs of 4 or
+/// more equal bytes as `128 + n, byte`, other bytes as `n, bytes...`).
+fn rle_channel(data: &[u8], out: &mut Vec<u8>) {
+    const MIN_RUN: usize = 4;
+    let n = data.len();
+    let mut cur = 0;
+    while cur < n {
+        let mut beg = cur;
+        let mut run = 0;
+        let mut old_run = 0;
+        while run < MIN_RUN && beg < n {
+            beg += run;
+            old_run = run;
+            run = 1;
+            while beg + run < n && run < 127 && data[beg] == data[beg + run] {
+                run += 1;
+            }
+        }
+        if old_run > 1 && old_run == beg - cur {
+            out.push(128 + old_run as u8);
+            out.push(data[cur]);
+            cur = beg;
+        }
+        while cur < beg {
+            let k = (beg - cur).min(128);
+            out.push(k as u8);
+            out.extend_from_slice(&data[cur..cur + k]);
+            cur += k;
+        }
+        if run >= MIN_RUN {
+            out.push(128 + run as u8);
+            out.push(data[beg]);
+            cur += run;
+        }
+    }
+}
+
+fn write_rgbe(w: &mut dyn Write, img: &Image) -> std::io::Result<()> {
+    let (width, height) = (img.width(), img.height());
+    let [r, g, b] = rgb_planes(img);
+    write!(
+        w,
+        "#?RADIANCE\n# written by sharphdr\nFORMAT=32-bit_rle_rgbe\n\n-Y {height} +X {width}\n"
+    )?;
+    let rle = (8..32768).contains(&width);
+    // rows encoded in parallel, written in order
+    let rows: Vec<Vec<u8>> = (0..height)
+        .into_par_iter()
+        .map(|y| {
+            let s = y * width..(y + 1) * width;
+            let px: Vec<[u8; 4]> = r[s.clone()]
+                .iter()
+                .zip(&g[s.clone()])
+                .zip(&b[s])
+                .map(|((&r, &g), &b)| to_rgbe(r, g, b))
+                .collect();
+            if !rle {
+                return px.concat();
+            }
+            let mut out = Vec::with_capacity(width * 4 + 8);
+            out.extend_from_slice(&[2, 2, (width >> 8) as u8, (width & 0xFF) as u8]);
+            let mut ch = vec![0u8; width];
+            for c in 0..4 {
+                for (d, p) in ch.iter_mut().zip(&px) {
+                    *d = p[c];
+                }
+                rle_channel(&ch, &mut out);
+            }
+            out
+        })
+        .collect();
+    for row in rows {
+        w.write_all(&row)?;
+    }
+    Ok(())
+}
+
+fn write_pfm(w: &mut dyn Write, img: &Image) -> std::io::Result<()> {
+    let (width, height) = (img.width(), img.height());
+    let grey = img.n_channels() < 3;
+    write!(
+        w,
+        "{}\n{width} {height}\n-1.0\n",
+        if grey { "Pf" } else { "PF" }
+    )?;
+    let [r, g, b] = rgb_planes(img);
+    let mut row = Vec::with_capacity(width * 12);
+    for y in (0..height).rev() {
+        row.clear();
+        let s = y * width..(y + 1) * width;
+        if grey {
+            for &v in &r[s] {
+                row.extend_from_slice(&v.to_le_bytes());
+            }
+        } else {
+            for ((&r, &g), &b) in r[s.clone()].iter().zip(&g[s.clone()]).zip(&b[s]) {
+                row.extend_from_slice(&r.to_le_bytes());
+                row.extend_from_slice(&g.to_le_bytes());
+                row.extend_from_slice(&b.to_le_bytes());
+            }
+        }
+        w.write_all(&row)?;
+    }
+    Ok(())
+}
+
+/// JPEG quality of [`write_ldr`] previews (1-100).
+pub const JPEG_QUALITY: u8 = 92;
+
+/// Writes an 8-bit RGB image (interleaved, `width * height * 3` bytes) as PNG or JPEG
+/// (quality [`JPEG_QUALITY`]) by extension (`.png`, `.jpg`, `.jpeg`, any case), atomically.
 pub fn write_ldr(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
-    let _ = (path, width, height, rgb);
-    todo!("io helper")
+    use image::ImageEncoder;
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(|e| e.to_ascii_lowercase());
+    let png = match ext.as_deref() {
+        Some("png") => true,
+        Some("jpg") | Some("jpeg") => false,
+        _ => {
+            return Err(Error::InvalidParameter(format!(
+                "{}: unknown preview format; expected one of .png, .jpg, .jpeg",
+                path.display()
+            )))
+        }
+    };
+    if width == 0 || height == 0 || rgb.len() != width * height * 3 {
+        return Err(Error::InvalidParameter(format!(
+            "{}: {} bytes do not make a {width}x{height} RGB image (expected {})",
+            path.display(),
+            rgb.len(),
+            width * height * 3
+        )));
+    }
+    let (w32, h32) = match (u32::try_from(width), u32::try_from(height)) {
+        (Ok(w), Ok(h)) => (w, h),
+        _ => {
+            return Err(Error::InvalidParameter(format!(
+                "{}: {width}x{height} is too large",
+                path.display()
+            )))
+        }
+    };
+    atomic_write(path, |tmp| {
+        let file = std::fs::File::create(tmp).map_err(|e| Error::io(tmp, e))?;
+        let mut out = std::io::BufWriter::new(file);
+        let res =
+            if png {
+                image::codecs::png::PngEncoder::new_with_quality(
+                    &mut out,
+                    image::codecs::png::CompressionType::Fast,
+                    image::codecs::png::FilterType::Adaptive,
+                )
+                .write_image(rgb, w32, h32, image::ExtendedColorType::Rgb8)
+            } else {
+                image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, JPEG_QUALITY)
+                    .write_image(rgb, w32, h32, image::ExtendedColorType::Rgb8)
+            };
+        res.map_err(|e| match e {
+            image::ImageError::IoError(io) => Error::io(tmp, io),
+            e => Error::io(tmp, std::io::Error::other(e.to_string())),
+        })?;
+        out.flush().map_err(|e| Error::io(tmp, e))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rgbe_matches_wards_definition() {
+        // 1.0 = 0.5 * 2^1: mantissa 128, exponent 129
+        assert_eq!(to_rgbe(1.0, 0.5, 0.0), [128, 64, 0, 129]);
+        assert_eq!(to_rgbe(0.0, 0.0, 0.0), [0, 0, 0, 0]);
+        assert_eq!(to_rgbe(-1.0, f32::NAN, 0.0), [0, 0, 0, 0]);
+        // just below a power of two stays in the lower exponent
+        let p = to_rgbe(0.999_999, 0.0, 0.0);
+        assert_eq!((p[0], p[3]), (255, 128));
+        let p = to_rgbe(f32::INFINITY, 0.0, 0.0);
+        assert_eq!(p[3], 255);
+    }
+
+    fn unrle(mut d: &[u8], n: usize) -> Vec<u8> {
+        let mut out = Vec::new();
+        while out.len() < n {
+            let c = d[0] as usize;
+            if c > 128 {
+                out.extend(std::iter::repeat(d[1]).take(c - 128));
+                d = &d[2..];
+            } else {
+                out.extend_from_slice(&d[1..1 + c]);
+                d = &d[1 + c..];
+            }
+        }
+        assert!(d.is_empty());
+        out
+    }
+
+    #[test]
+    fn rle_round_trips() {
+        let mut data: Vec<u8> = (0..300u32).map(|i| (i * 7 % 13) as u8).collect();
+        data.extend(std::iter::repeat(5).take(400));
+        data.extend([1, 1, 2, 2, 2, 3, 3, 3, 3, 9]);
+        for n in [1, 2, 3, 4, 5, 127, 128, 129, data.len()] {
+            let mut out = Vec::new();
+            rle_channel(&data[..n], &mut out);
+            assert_eq!(unrle(&out, n), &data[..n], "n = {n}");
+        }
+    }
+
+    #[test]
+    fn format_from_extension() {
+        assert_eq!(
+            HdrFormat::from_path(Path::new("a.EXR")).unwrap(),
+            HdrFormat::Exr
+        );
+        let e = HdrFormat::from_path(Path::new("out/a.tif")).unwrap_err();
+        assert!(e.is_usage());
+        let m = e.to_string();
+        assert!(
+            m.contains("out/a.tif") && m.contains(".exr, .hdr, .pfm"),
+            "{m}"
+        );
+    }
 }
