@@ -1,1 +1,359 @@
 //! Real 2-D FFTs with plans made once per padded size.
+//!
+//! [`Fft2`] holds the plans for one `width x height` grid and is reused for every transform
+//! of that size (pad first: [`next_fast_len`] gives sizes of the form `2^a 3^b 5^c`).
+//!
+//! Conventions, written down once:
+//! - The forward transform is unnormalised, `X(k) = sum_x x(p) e^{-2 pi i k.p / N}`; the
+//!   inverse divides by `width * height`, so `inverse(forward(x)) = x`.
+//! - A spectrum holds `height * (width / 2 + 1)` complex values (the other half is the complex
+//!   conjugate), stored **column-major**: index `kx * height + ky`. Point-wise products of two
+//!   spectra of the same [`Fft2`] do not depend on the layout.
+//! - Kernels are placed with their centre at pixel (0, 0), wrapping around ([`Fft2::kernel_spectrum`]),
+//!   so multiplying spectra is a circular convolution with no shift.
+//!
+//! The column transforms are complex FFTs of length `height`, computed from two real FFTs of
+//! the real and imaginary parts (only `realfft` is a dependency). Rows and columns run in
+//! parallel (rayon); every row and column is transformed independently, so the result does not
+//! depend on the number of threads.
+
+use crate::image::Plane;
+use rayon::prelude::*;
+use realfft::num_complex::Complex;
+use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
+use std::sync::Arc;
+
+/// `Complex<f32>`, the spectrum element.
+pub type C32 = Complex<f32>;
+
+/// The smallest `n' >= n` whose only prime factors are 2, 3 and 5 (`n' >= 1`).
+pub fn next_fast_len(n: usize) -> usize {
+    let mut m = n.max(1);
+    loop {
+        let mut r = m;
+        for p in [2, 3, 5] {
+            while r % p == 0 {
+                r /= p;
+            }
+        }
+        if r == 1 {
+            return m;
+        }
+        m += 1;
+    }
+}
+
+/// Plans for real 2-D FFTs of one size, reused for every transform of that size.
+pub struct Fft2 {
+    width: usize,
+    height: usize,
+    row_fwd: Arc<dyn RealToComplex<f32>>,
+    row_inv: Arc<dyn ComplexToReal<f32>>,
+    col_fwd: Arc<dyn RealToComplex<f32>>,
+}
+
+impl std::fmt::Debug for Fft2 {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Fft2({}x{})", self.width, self.height)
+    }
+}
+
+impl Fft2 {
+    /// Plans for a `width x height` grid (both >= 1; use [`next_fast_len`] for speed).
+    pub fn new(width: usize, height: usize) -> Self {
+        assert!(width >= 1 && height >= 1, "Fft2 size must be positive");
+        let mut planner = RealFftPlanner::<f32>::new();
+        Fft2 {
+            width,
+            height,
+            row_fwd: planner.plan_fft_forward(width),
+            row_inv: planner.plan_fft_inverse(width),
+            col_fwd: planner.plan_fft_forward(height),
+        }
+    }
+    /// Grid width (pixels).
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    /// Grid height (pixels).
+    pub fn height(&self) -> usize {
+        self.height
+    }
+    /// Number of complex values in a spectrum: `height * (width / 2 + 1)`.
+    pub fn spectrum_len(&self) -> usize {
+        self.height * (self.width / 2 + 1)
+    }
+    /// A zero spectrum of the right length.
+    pub fn new_spectrum(&self) -> Vec<C32> {
+        vec![C32::new(0.0, 0.0); self.spectrum_len()]
+    }
+
+    /// Forward transform of `input` (`width * height` values, row-major) into `out`
+    /// (`spectrum_len()` values, column-major).
+    pub fn forward(&self, input: &[f32], out: &mut [C32]) {
+        let (w, h) = (self.width, self.height);
+        let wc = w / 2 + 1;
+        assert_eq!(input.len(), w * h, "Fft2::forward input length");
+        assert_eq!(out.len(), h * wc, "Fft2::forward output length");
+        // rows: real -> half spectrum, row-major temp
+        let mut temp = vec![C32::new(0.0, 0.0); h * wc];
+        temp.par_chunks_mut(wc).enumerate().for_each_init(
+            || (vec![0.0f32; w], self.row_fwd.make_scratch_vec()),
+            |(buf, scratch), (y, row)| {
+                buf.copy_from_slice(&input[y * w..(y + 1) * w]);
+                self.row_fwd
+                    .process_with_scratch(buf, row, scratch)
+                    .expect("row fft sizes");
+            },
+        );
+        // transpose to column-major
+        out.par_chunks_mut(h).enumerate().for_each(|(kx, col)| {
+            for (ky, v) in col.iter_mut().enumerate() {
+                *v = temp[ky * wc + kx];
+            }
+        });
+        drop(temp);
+        self.columns(out, false);
+    }
+
+    /// Inverse transform of `spec` (destroyed) into `out` (`width * height`, row-major),
+    /// divided by `width * height`.
+    pub fn inverse(&self, spec: &mut [C32], out: &mut [f32]) {
+        let (w, h) = (self.width, self.height);
+        let wc = w / 2 + 1;
+        assert_eq!(spec.len(), h * wc, "Fft2::inverse input length");
+        assert_eq!(out.len(), w * h, "Fft2::inverse output length");
+        self.columns(spec, true);
+        let norm = 1.0 / (w as f32 * h as f32);
+        out.par_chunks_mut(w).enumerate().for_each_init(
+            || {
+                (
+                    vec![C32::new(0.0, 0.0); wc],
+                    self.row_inv.make_scratch_vec(),
+                )
+            },
+            |(buf, scratch), (y, row)| {
+                for (kx, b) in buf.iter_mut().enumerate() {
+                    *b = spec[kx * h + y];
+                }
+                // a Hermitian spectrum has real DC (and Nyquist) terms; drop rounding residue
+                buf[0].im = 0.0;
+                if w % 2 == 0 {
+                    buf[wc - 1].im = 0.0;
+                }
+                self.row_inv
+                    .process_with_scratch(buf, row, scratch)
+                    .expect("row ifft sizes");
+                for v in row.iter_mut() {
+                    *v *= norm;
+                }
+            },
+        );
+    }
+
+    /// Complex FFT of every column (length `height`) in place; `inverse` computes the
+    /// unnormalised backward transform via `conj(FFT(conj(x)))`.
+    fn columns(&self, spec: &mut [C32], inverse: bool) {
+        let h = self.height;
+        if h == 1 {
+            return;
+        }
+        let hc = h / 2 + 1;
+        spec.par_chunks_mut(h).for_each_init(
+            || {
+                (
+                    vec![0.0f32; h],
+                    vec![0.0f32; h],
+                    vec![C32::new(0.0, 0.0); hc],
+                    vec![C32::new(0.0, 0.0); hc],
+                    self.col_fwd.make_scratch_vec(),
+                )
+            },
+            |(re, im, fa, fb, scratch), col| {
+                let s = if inverse { -1.0 } else { 1.0 };
+                for (k, v) in col.iter().enumerate() {
+                    re[k] = v.re;
+                    im[k] = s * v.im;
+                }
+                self.col_fwd
+                    .process_with_scratch(re, fa, scratch)
+                    .expect("col fft sizes");
+                self.col_fwd
+                    .process_with_scratch(im, fb, scratch)
+                    .expect("col fft sizes");
+                let i = C32::new(0.0, 1.0);
+                for (k, v) in col.iter_mut().enumerate() {
+                    let (a, b) = if k < hc {
+                        (fa[k], fb[k])
+                    } else {
+                        (fa[h - k].conj(), fb[h - k].conj())
+                    };
+                    let r = a + i * b;
+                    *v = if inverse { r.conj() } else { r };
+                }
+            },
+        );
+    }
+
+    /// The spectrum of a `ksize x ksize` kernel (row-major, odd `ksize`, `ksize <= width` and
+    /// `<= height`) placed with its centre at pixel (0, 0), wrapping around.
+    pub fn kernel_spectrum(&self, kernel: &[f32], ksize: usize) -> Vec<C32> {
+        let (w, h) = (self.width, self.height);
+        assert_eq!(kernel.len(), ksize * ksize, "kernel length");
+        assert!(ksize <= w && ksize <= h, "kernel larger than the FFT grid");
+        let r = (ksize / 2) as isize;
+        let mut buf = vec![0.0f32; w * h];
+        for ky in 0..ksize {
+            for kx in 0..ksize {
+                let x = (kx as isize - r).rem_euclid(w as isize) as usize;
+                let y = (ky as isize - r).rem_euclid(h as isize) as usize;
+                buf[y * w + x] += kernel[ky * ksize + kx];
+            }
+        }
+        let mut out = self.new_spectrum();
+        self.forward(&buf, &mut out);
+        out
+    }
+
+    /// Circular convolution of `input` (row-major, grid size) with the spectrum `kspec`
+    /// (conjugated first when `correlate`, giving the adjoint), into `out`.
+    pub fn convolve_with(&self, input: &[f32], kspec: &[C32], correlate: bool, out: &mut [f32]) {
+        let mut s = self.new_spectrum();
+        self.forward(input, &mut s);
+        multiply(&mut s, kspec, correlate);
+        self.inverse(&mut s, out);
+    }
+}
+
+/// `a *= b` (or `a *= conj(b)` when `conj_b`), element-wise.
+pub fn multiply(a: &mut [C32], b: &[C32], conj_b: bool) {
+    assert_eq!(a.len(), b.len());
+    a.par_chunks_mut(4096)
+        .zip(b.par_chunks(4096))
+        .for_each(|(a, b)| {
+            for (x, y) in a.iter_mut().zip(b) {
+                *x *= if conj_b { y.conj() } else { *y };
+            }
+        });
+}
+
+/// Linear ("same" size, zero outside) convolution of `img` with a `ksize x ksize` kernel
+/// (odd `ksize`, row-major), by FFT on a zero-padded fast-size grid:
+/// `out(x, y) = sum_{u,v} k(u, v) img(x - u + r, y - v + r)`, `r = ksize / 2`.
+pub fn convolve_same(img: &Plane<f32>, kernel: &[f32], ksize: usize) -> Plane<f32> {
+    let (w, h) = (img.width(), img.height());
+    let r = ksize / 2;
+    let pw = next_fast_len(w + 2 * r).max(ksize);
+    let ph = next_fast_len(h + 2 * r).max(ksize);
+    let fft = Fft2::new(pw, ph);
+    let mut buf = vec![0.0f32; pw * ph];
+    for y in 0..h {
+        buf[y * pw..y * pw + w].copy_from_slice(img.row(y));
+    }
+    let ks = fft.kernel_spectrum(kernel, ksize);
+    let mut out = vec![0.0f32; pw * ph];
+    fft.convolve_with(&buf, &ks, false, &mut out);
+    Plane::from_fn(w, h, |x, y| out[y * pw + x])
+}
+
+/// The same convolution as [`convolve_same`], computed directly (O(w h k^2); for tests).
+pub fn convolve_naive(img: &Plane<f32>, kernel: &[f32], ksize: usize) -> Plane<f32> {
+    let (w, h) = (img.width() as isize, img.height() as isize);
+    let r = (ksize / 2) as isize;
+    Plane::from_fn(img.width(), img.height(), |x, y| {
+        let mut s = 0.0f64;
+        for v in 0..ksize as isize {
+            for u in 0..ksize as isize {
+                let (sx, sy) = (x as isize - (u - r), y as isize - (v - r));
+                if sx >= 0 && sy >= 0 && sx < w && sy < h {
+                    s += kernel[(v * ksize as isize + u) as usize] as f64
+                        * img.get(sx as usize, sy as usize) as f64;
+                }
+            }
+        }
+        s as f32
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn fast_len() {
+        assert_eq!(next_fast_len(0), 1);
+        assert_eq!(next_fast_len(7), 8);
+        assert_eq!(next_fast_len(11), 12);
+        assert_eq!(next_fast_len(31), 32);
+        assert_eq!(next_fast_len(97), 100);
+        assert_eq!(next_fast_len(1025), 1080);
+    }
+
+    #[test]
+    fn roundtrip_and_parseval_odd_even_sizes() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for &(w, h) in &[(8, 6), (15, 9), (1, 5), (12, 1), (30, 45)] {
+            let x: Vec<f32> = (0..w * h).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            let fft = Fft2::new(w, h);
+            let mut s = fft.new_spectrum();
+            fft.forward(&x, &mut s);
+            // DC term equals the sum
+            let sum: f32 = x.iter().sum();
+            assert!((s[0].re - sum).abs() < 1e-3 && s[0].im.abs() < 1e-3);
+            let mut y = vec![0.0; w * h];
+            fft.inverse(&mut s, &mut y);
+            let err = x
+                .iter()
+                .zip(&y)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max);
+            // f32 FFT of <= 1350 values: rounding ~1e-6 relative, 1e-4 leaves a wide margin
+            assert!(err < 1e-4, "{w}x{h}: roundtrip error {err}");
+        }
+    }
+
+    #[test]
+    fn fft_convolution_matches_naive() {
+        let mut rng = ChaCha8Rng::seed_from_u64(42);
+        for &(w, h, k) in &[(37, 23, 5), (64, 50, 9), (20, 31, 15)] {
+            let img = Plane::from_fn(w, h, |_, _| rng.gen_range(0.0f32..1.0));
+            let mut kern: Vec<f32> = (0..k * k).map(|_| rng.gen_range(0.0f32..1.0)).collect();
+            // an asymmetric kernel catches flips and off-by-one shifts
+            kern[0] += 5.0;
+            let s: f32 = kern.iter().sum();
+            kern.iter_mut().for_each(|v| *v /= s);
+            let a = convolve_same(&img, &kern, k);
+            let b = convolve_naive(&img, &kern, k);
+            let err = a
+                .data()
+                .iter()
+                .zip(b.data())
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0, f32::max);
+            // values are O(1); f32 FFT rounding is ~1e-6, 1e-4 is generous but catches any
+            // misplacement (which gives O(0.1) errors)
+            assert!(err < 1e-4, "{w}x{h} k{k}: max error {err}");
+        }
+    }
+
+    #[test]
+    fn correlation_is_the_adjoint() {
+        // <K x, y> = <x, K^T y> for the circular operators
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (w, h, k) = (24, 18, 7);
+        let fft = Fft2::new(w, h);
+        let kern: Vec<f32> = (0..k * k).map(|_| rng.gen_range(0.0f32..1.0)).collect();
+        let ks = fft.kernel_spectrum(&kern, k);
+        let x: Vec<f32> = (0..w * h).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let y: Vec<f32> = (0..w * h).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let mut kx = vec![0.0; w * h];
+        let mut kty = vec![0.0; w * h];
+        fft.convolve_with(&x, &ks, false, &mut kx);
+        fft.convolve_with(&y, &ks, true, &mut kty);
+        let a: f64 = kx.iter().zip(&y).map(|(a, b)| (a * b) as f64).sum();
+        let b: f64 = x.iter().zip(&kty).map(|(a, b)| (a * b) as f64).sum();
+        assert!((a - b).abs() < 1e-3 * a.abs().max(1.0), "{a} vs {b}");
+    }
+}

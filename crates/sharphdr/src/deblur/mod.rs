@@ -1,1 +1,1047 @@
 //! The joint estimation of kernels, sharp radiance and response (paper 3.2-3.6).
+//!
+//! [`deblur`] takes the aligned bracket of the classic pipeline and alternates a kernel step
+//! ([`kernel`]) and a latent step ([`latent`]) until the estimates stop changing.
+//!
+//! Two methods share the loop ([`Method`]):
+//! - [`Method::Paper`]: Lu et al. as written. Kernels start as deltas and E as the merge; each
+//!   outer iteration runs Tikhonov-regularised Landweber updates in the Fourier domain for every
+//!   `K_i` (green channel only, `lambda_1 = 5`, `beta_1 = 0.8`) and for E per channel
+//!   (`lambda_2 = 3`, `beta_2 = 0.8`), with negatives set to zero, kernel sums normalised and E
+//!   rescaled to the initial mean per channel (section 3.6). The observations are
+//!   `B_i = g(Z_i) / dt_i` on the whole frame, clipped pixels included (the paper has no
+//!   weights); the frame is padded to a fast FFT size by repeating its edges. The response g is
+//!   kept as recovered by the classic pipeline (the paper's third step, re-fitting g against
+//!   `(E * K_i) dt_i`, is not done: see [`DeblurOutput::curve`]).
+//! - [`Method::Default`]: the same alternation made to work on real brackets (GUIDE section
+//!   3): a weighted data term (noise-aware inverse-variance weights, zero at clipped, invalid
+//!   and padded pixels), E by conjugate gradients with FFT convolutions and a gradient prior
+//!   whose weight is relative to the local data precision (dimensionless), kernels estimated on
+//!   image gradients on a well-exposed, strong-edge crop, against the shortest (least blurred)
+//!   frame first and against the current E afterwards, negatives clipped, small taps dropped,
+//!   sums normalised and the kernels re-centred together (their mean centroid moved to the
+//!   centre, E shifted to match). The loop runs on the crop (green); the full-resolution E of
+//!   every channel is solved once at the end with the final kernels.
+//!
+//! Conventions: kernels act as `B_i(x) = sum_u K_i(u) E(x - u + c)` with `c` the centre tap
+//! ([`crate::fft::convolve_same`]); radiance is linear, in the units of the merge.
+
+pub mod kernel;
+pub mod latent;
+mod write;
+
+pub use kernel::{kernel_ncc, Kernel};
+pub use write::write_kernels;
+
+use crate::error::{Error, Result};
+use crate::fft::{next_fast_len, Fft2};
+use crate::image::{Image, Plane};
+use crate::progress::{Event, Stage};
+use crate::response::weights::{noise_weight, taper_high, taper_low, NoiseModel};
+use crate::response::ResponseCurve;
+use std::time::Instant;
+
+/// Which version of the joint estimation to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Weighted, gradient-domain, crop-based estimation that works on real brackets.
+    #[default]
+    Default,
+    /// The paper as written (Fourier-domain Landweber updates, no weights).
+    Paper,
+}
+
+/// Parameters of [`deblur`]. `Default` gives the tuned values; [`DeblurParams::validate`]
+/// checks ranges.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DeblurParams {
+    /// Which method. Default [`Method::Default`].
+    pub method: Method,
+    /// Side of the kernel support in pixels, odd, 3..=101. Default 31 (the paper's 30 px).
+    pub kernel_size: usize,
+    /// Cap on outer iterations (kernel step + latent step), 1..=100. Default 6 for
+    /// [`Method::Default`] (it converges in 3-5), the paper uses 10-15 (see
+    /// [`DeblurParams::paper`]).
+    pub max_iterations: usize,
+    /// Stop when the relative change of E (L2, on the crop) and the kernels' change (RMS of
+    /// taps relative to the RMS of the taps) both fall below this. Dimensionless, > 0.
+    /// Default 0.01.
+    pub tolerance: f64,
+    /// Gradient prior weight on E relative to the local data precision (dimensionless,
+    /// > 0). Default 0.02 (chosen on the synthetic brackets).
+    pub prior_weight: f64,
+    /// Conjugate-gradient iterations of each latent solve on the crop, 1..=500. Default 25.
+    pub latent_iterations: usize,
+    /// Conjugate-gradient iterations of the final full-resolution solve, 1..=500. Default 40.
+    pub final_iterations: usize,
+    /// Conjugate-gradient iterations of each kernel solve, 1..=500. Default 30.
+    pub kernel_iterations: usize,
+    /// Tikhonov weight on kernel taps relative to the data energy per tap (dimensionless,
+    /// >= 0). Default 1e-3.
+    pub kernel_regularisation: f64,
+    /// Kernel taps below this fraction of the largest are dropped, `[0, 1)`. Default 0.05.
+    pub kernel_threshold: f64,
+    /// Side of the square crop the kernels are estimated on, pixels (>= 4 kernel sizes;
+    /// clamped to the image). Default 384.
+    pub crop_size: usize,
+    /// Precondition the latent conjugate gradients with the Fourier-diagonal solve. Default
+    /// true.
+    pub precondition: bool,
+    /// Shot-noise variance per unit of full-scale signal (`1 / full well`) of the data
+    /// weights' noise model. Default 1/6000.
+    pub noise_shot: f64,
+    /// Read-noise variance in full-scale units squared. Default `(0.4 / 255)^2`.
+    pub noise_read: f64,
+    /// The paper's `lambda_1` (kernel Tikhonov weight, radiance units). Default 5.
+    pub paper_lambda1: f64,
+    /// The paper's `beta_1` (kernel Landweber step). Default 0.8.
+    pub paper_beta1: f64,
+    /// The paper's inner kernel steps (3-10). Default 5.
+    pub paper_kernel_steps: usize,
+    /// The paper's `lambda_2` (latent Tikhonov weight). Default 3.
+    pub paper_lambda2: f64,
+    /// The paper's `beta_2` (latent Landweber step). Default 0.8.
+    pub paper_beta2: f64,
+    /// The paper's inner latent steps (6-15). Default 10.
+    pub paper_latent_steps: usize,
+    /// Seed for any random choice (none at present; kept for reproducible extensions).
+    pub seed: u64,
+}
+
+impl Default for DeblurParams {
+    fn default() -> Self {
+        DeblurParams {
+            method: Method::Default,
+            kernel_size: 31,
+            max_iterations: 6,
+            tolerance: 0.01,
+            prior_weight: 0.02,
+            latent_iterations: 25,
+            final_iterations: 40,
+            kernel_iterations: 30,
+            kernel_regularisation: 1e-3,
+            kernel_threshold: 0.05,
+            crop_size: 384,
+            precondition: true,
+            noise_shot: NoiseModel::default().shot,
+            noise_read: NoiseModel::default().read,
+            paper_lambda1: 5.0,
+            paper_beta1: 0.8,
+            paper_kernel_steps: 5,
+            paper_lambda2: 3.0,
+            paper_beta2: 0.8,
+            paper_latent_steps: 10,
+            seed: 0,
+        }
+    }
+}
+
+impl DeblurParams {
+    /// The paper's settings: [`Method::Paper`], 12 outer iterations.
+    pub fn paper() -> Self {
+        DeblurParams {
+            method: Method::Paper,
+            max_iterations: 12,
+            ..Default::default()
+        }
+    }
+
+    /// Checks every field's range; the error names the field, the value and the range.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::InvalidParameter(m));
+        if self.kernel_size % 2 == 0 || !(3..=101).contains(&self.kernel_size) {
+            return bad(format!(
+                "invalid kernel size {} (expected an odd number 3..=101)",
+                self.kernel_size
+            ));
+        }
+        for (name, v) in [
+            ("max iterations", self.max_iterations),
+            ("latent iterations", self.latent_iterations),
+            ("final iterations", self.final_iterations),
+            ("kernel iterations", self.kernel_iterations),
+        ] {
+            if !(1..=500).contains(&v) {
+                return bad(format!("invalid {name} {v} (expected 1..=500)"));
+            }
+        }
+        if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
+            return bad(format!(
+                "invalid tolerance {} (expected > 0)",
+                self.tolerance
+            ));
+        }
+        if !(self.prior_weight.is_finite() && self.prior_weight > 0.0) {
+            return bad(format!(
+                "invalid prior weight {} (expected > 0)",
+                self.prior_weight
+            ));
+        }
+        if !(self.kernel_regularisation.is_finite() && self.kernel_regularisation >= 0.0) {
+            return bad(format!(
+                "invalid kernel regularisation {} (expected >= 0)",
+                self.kernel_regularisation
+            ));
+        }
+        if !(0.0..1.0).contains(&self.kernel_threshold) {
+            return bad(format!(
+                "invalid kernel threshold {} (expected 0 <= t < 1)",
+                self.kernel_threshold
+            ));
+        }
+        if self.crop_size < 4 * self.kernel_size {
+            return bad(format!(
+                "invalid crop size {} (expected >= 4 x kernel size = {})",
+                self.crop_size,
+                4 * self.kernel_size
+            ));
+        }
+        for (name, v) in [
+            ("noise shot", self.noise_shot),
+            ("noise read", self.noise_read),
+            ("paper lambda1", self.paper_lambda1),
+            ("paper lambda2", self.paper_lambda2),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("invalid {name} {v} (expected >= 0)"));
+            }
+        }
+        for (name, v) in [
+            ("paper beta1", self.paper_beta1),
+            ("paper beta2", self.paper_beta2),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 2.0) {
+                return bad(format!("invalid {name} {v} (expected 0 < beta <= 2)"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What [`deblur`] works on: the classic pipeline's aligned bracket and its results.
+#[derive(Clone, Copy, Debug)]
+pub struct DeblurInput<'a> {
+    /// Aligned frames, code values in `[0, 255]`, short to long exposure, all one size.
+    pub frames: &'a [Image],
+    /// Per frame, 1 where the aligned pixel comes from inside the original frame.
+    pub valid: &'a [Plane<u8>],
+    /// Relative exposures (radiance = exposure(code) / exposure), short to long.
+    pub exposures: &'a [f64],
+    /// The recovered inverse response.
+    pub curve: &'a ResponseCurve,
+    /// The merged (blurred) radiance: the initial E.
+    pub initial: &'a Image,
+    /// Index of the reference frame.
+    pub reference: usize,
+}
+
+/// One outer iteration's record.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct IterationRecord {
+    /// The objective after the iteration: weighted data energy plus prior for
+    /// [`Method::Default`] (on the crop, in normalised units), the paper's
+    /// `sum_i ||E * K_i - B_i||^2` (green, relative to the first iteration's) for
+    /// [`Method::Paper`].
+    pub energy: f64,
+    /// Largest RMS change of a kernel's taps relative to that kernel's RMS tap.
+    pub kernel_change: f64,
+    /// `||E_new - E_old|| / ||E_new||` (green).
+    pub radiance_change: f64,
+    /// Wall time of the iteration, milliseconds.
+    pub ms: f64,
+}
+
+/// What [`deblur`] produces.
+#[derive(Clone, Debug)]
+pub struct DeblurOutput {
+    /// The sharp radiance, same size, channels and units as the initial merge.
+    pub radiance: Image,
+    /// One kernel per frame (short to long), shared by all channels.
+    pub kernels: Vec<Kernel>,
+    /// The response: the input curve, unchanged (neither method re-fits g yet).
+    pub curve: ResponseCurve,
+    /// One record per outer iteration (the final full-resolution solve adds one more for
+    /// [`Method::Default`]).
+    pub iterations: Vec<IterationRecord>,
+}
+
+/// Estimates kernels and the sharp radiance from an aligned bracket (see the module docs).
+/// Emits `Start`/`Advance`/`Finish` events for [`Stage::Deblur`].
+pub fn deblur(
+    input: &DeblurInput,
+    params: &DeblurParams,
+    progress: &mut dyn FnMut(Event),
+) -> Result<DeblurOutput> {
+    params.validate()?;
+    check_input(input)?;
+    let t0 = Instant::now();
+    progress(Event::Start {
+        stage: Stage::Deblur,
+        total: params.max_iterations,
+    });
+    let out = match params.method {
+        Method::Default => default_method(input, params, progress)?,
+        Method::Paper => paper_method(input, params, progress)?,
+    };
+    progress(Event::Finish {
+        stage: Stage::Deblur,
+        ms: t0.elapsed().as_secs_f64() * 1e3,
+    });
+    Ok(out)
+}
+
+fn check_input(input: &DeblurInput) -> Result<()> {
+    let n = input.frames.len();
+    let bad = |m: String| Err(Error::InvalidParameter(m));
+    if n < 1 {
+        return bad("deblur needs at least one frame".into());
+    }
+    if input.valid.len() != n || input.exposures.len() != n {
+        return bad(format!(
+            "deblur got {n} frames, {} masks and {} exposures (expected equal counts)",
+            input.valid.len(),
+            input.exposures.len()
+        ));
+    }
+    if input.reference >= n {
+        return bad(format!(
+            "reference {} is out of range (expected 0..{})",
+            input.reference,
+            n - 1
+        ));
+    }
+    let (w, h, c) = (
+        input.initial.width(),
+        input.initial.height(),
+        input.initial.n_channels(),
+    );
+    if input.curve.n_channels() != c {
+        return bad(format!(
+            "the response has {} channel(s), the radiance {c}",
+            input.curve.n_channels()
+        ));
+    }
+    for (i, f) in input.frames.iter().enumerate() {
+        if f.width() != w || f.height() != h || f.n_channels() != c {
+            return bad(format!(
+                "frame {i} is {}x{}x{}, expected {w}x{h}x{c} like the initial radiance",
+                f.width(),
+                f.height(),
+                f.n_channels()
+            ));
+        }
+        if input.valid[i].width() != w || input.valid[i].height() != h {
+            return bad(format!("mask {i} is not {w}x{h}"));
+        }
+        if !(input.exposures[i].is_finite() && input.exposures[i] > 0.0) {
+            return bad(format!(
+                "exposure {i} is {} (expected a positive number)",
+                input.exposures[i]
+            ));
+        }
+    }
+    if w < 8 || h < 8 {
+        return bad(format!(
+            "image {w}x{h} is too small to deblur (expected >= 8x8)"
+        ));
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------------------------------
+// shared helpers
+
+/// A rectangular window of the image embedded with a margin in an FFT grid.
+#[derive(Clone, Copy, Debug)]
+struct Window {
+    /// Top-left of the grid in image coordinates (may be negative).
+    x0: isize,
+    y0: isize,
+    /// Grid size.
+    gw: usize,
+    gh: usize,
+}
+
+impl Window {
+    /// The window covering image rect `(x, y, w, h)` plus `margin` on each side, grown to a
+    /// fast FFT size.
+    fn around(x: usize, y: usize, w: usize, h: usize, margin: usize) -> Window {
+        let gw = next_fast_len(w + 2 * margin);
+        let gh = next_fast_len(h + 2 * margin);
+        Window {
+            x0: x as isize - ((gw - w) / 2) as isize,
+            y0: y as isize - ((gh - h) / 2) as isize,
+            gw,
+            gh,
+        }
+    }
+    /// Copies `f(x, y)` for image pixels inside the grid, `outside` elsewhere.
+    fn gather(
+        &self,
+        iw: usize,
+        ih: usize,
+        outside: f32,
+        f: impl Fn(usize, usize) -> f32,
+    ) -> Vec<f32> {
+        let mut v = vec![outside; self.gw * self.gh];
+        for gy in 0..self.gh {
+            let y = self.y0 + gy as isize;
+            if y < 0 || y >= ih as isize {
+                continue;
+            }
+            for gx in 0..self.gw {
+                let x = self.x0 + gx as isize;
+                if x < 0 || x >= iw as isize {
+                    continue;
+                }
+                v[gy * self.gw + gx] = f(x as usize, y as usize);
+            }
+        }
+        v
+    }
+    /// Like [`Window::gather`] but replicating the nearest image pixel outside.
+    fn gather_clamped(&self, iw: usize, ih: usize, f: impl Fn(usize, usize) -> f32) -> Vec<f32> {
+        let mut v = vec![0.0; self.gw * self.gh];
+        for gy in 0..self.gh {
+            let y = (self.y0 + gy as isize).clamp(0, ih as isize - 1) as usize;
+            for gx in 0..self.gw {
+                let x = (self.x0 + gx as isize).clamp(0, iw as isize - 1) as usize;
+                v[gy * self.gw + gx] = f(x, y);
+            }
+        }
+        v
+    }
+}
+
+/// Per channel, per code: the data weight of a code before the exposure factor.
+fn weight_tables(curve: &ResponseCurve, noise: &NoiseModel) -> Vec<[f32; 256]> {
+    curve
+        .g
+        .iter()
+        .map(|g| {
+            let mut t = [0.0f32; 256];
+            let w255 = noise_weight(g, 128, noise);
+            for (z, v) in t.iter_mut().enumerate() {
+                *v = (taper_low(z as f64) * noise_weight(g, z, noise) / w255) as f32;
+            }
+            t
+        })
+        .collect()
+}
+
+/// Observations of one channel on a window: `B_i / scale` and normalised weights.
+struct Observations {
+    b: Vec<Vec<f32>>,
+    w: Vec<Vec<f32>>,
+}
+
+/// Builds the weighted observations of channel `c` on `win`. Weights: zero outside the image,
+/// at invalid pixels and at clipped codes (the high taper uses the largest code over the
+/// channels); elsewhere the noise model's inverse variance times `exposure^2`. They are
+/// normalised so that the mean over the window's image pixels of `sum_i W_i` is 1 (`wnorm`
+/// returns the factor so that other windows can share it when given).
+fn observations(
+    input: &DeblurInput,
+    tables: &[[f32; 256]],
+    c: usize,
+    scale: f32,
+    win: &Window,
+    wnorm: Option<f64>,
+) -> (Observations, f64) {
+    let (iw, ih) = (input.initial.width(), input.initial.height());
+    let n = input.frames.len();
+    let mut b = Vec::with_capacity(n);
+    let mut w = Vec::with_capacity(n);
+    for i in 0..n {
+        let f = &input.frames[i];
+        let e = input.exposures[i];
+        let ch = &f.channels[c];
+        let bi = win.gather(iw, ih, 0.0, |x, y| {
+            input.curve.exposure(c, ch.get(x, y)) / (e as f32 * scale)
+        });
+        let e2 = (e * e) as f32;
+        let wi = win.gather(iw, ih, 0.0, |x, y| {
+            if input.valid[i].get(x, y) == 0 {
+                return 0.0;
+            }
+            let zmax = f
+                .channels
+                .iter()
+                .map(|p| p.get(x, y))
+                .fold(0.0f32, f32::max);
+            let z = ch.get(x, y).round().clamp(0.0, 255.0) as usize;
+            tables[c][z] * taper_high(zmax as f64) as f32 * e2
+        });
+        b.push(bi);
+        w.push(wi);
+    }
+    let norm = wnorm.unwrap_or_else(|| {
+        let mut s = 0.0f64;
+        let mut cnt = 0usize;
+        for gy in 0..win.gh {
+            let y = win.y0 + gy as isize;
+            if y < 0 || y >= ih as isize {
+                continue;
+            }
+            for gx in 0..win.gw {
+                let x = win.x0 + gx as isize;
+                if x < 0 || x >= iw as isize {
+                    continue;
+                }
+                cnt += 1;
+                for wi in &w {
+                    s += wi[gy * win.gw + gx] as f64;
+                }
+            }
+        }
+        if s > 0.0 {
+            cnt as f64 / s
+        } else {
+            1.0
+        }
+    });
+    for wi in w.iter_mut() {
+        for v in wi.iter_mut() {
+            *v = (*v as f64 * norm) as f32;
+        }
+    }
+    (Observations { b, w }, norm)
+}
+
+/// The 99th percentile of the positive finite values (the radiance unit of the solves).
+fn percentile99(p: &Plane<f32>) -> f32 {
+    let mut v: Vec<f32> = p
+        .data()
+        .iter()
+        .cloned()
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .collect();
+    if v.is_empty() {
+        return 1.0;
+    }
+    let k = ((v.len() - 1) as f64 * 0.99) as usize;
+    let (_, x, _) = v.select_nth_unstable_by(k, |a, b| a.total_cmp(b));
+    x.max(1e-20)
+}
+
+/// Box mean with radius `r` on a `w x h` grid (circular), separable.
+fn box_blur(v: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    if r == 0 {
+        return v.to_vec();
+    }
+    let n = (2 * r + 1) as f32;
+    let mut tmp = vec![0.0f32; w * h];
+    for y in 0..h {
+        let row = &v[y * w..(y + 1) * w];
+        let mut s: f32 = (0..=2 * r).map(|k| row[(k + w - r % w) % w]).sum();
+        for x in 0..w {
+            tmp[y * w + x] = s / n;
+            s += row[(x + r + 1) % w] - row[(x + w - r % w) % w];
+        }
+    }
+    let mut out = vec![0.0f32; w * h];
+    for x in 0..w {
+        let mut s: f32 = (0..=2 * r)
+            .map(|k| tmp[((k + h - r % h) % h) * w + x])
+            .sum();
+        for y in 0..h {
+            out[y * w + x] = s / n;
+            s += tmp[((y + r + 1) % h) * w + x] - tmp[((y + h - r % h) % h) * w + x];
+        }
+    }
+    out
+}
+
+/// Forward differences (x, y) on a `w x h` grid; a difference is kept (weight 1) only where
+/// both pixels have `valid > 0`.
+fn gradients(v: &[f32], valid: &[f32], w: usize, h: usize) -> ([Vec<f32>; 2], [Vec<f32>; 2]) {
+    let mut gx = vec![0.0f32; w * h];
+    let mut gy = vec![0.0f32; w * h];
+    let mut mx = vec![0.0f32; w * h];
+    let mut my = vec![0.0f32; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if x + 1 < w {
+                gx[i] = v[i + 1] - v[i];
+                mx[i] = (valid[i] > 0.0 && valid[i + 1] > 0.0) as u8 as f32;
+            }
+            if y + 1 < h {
+                gy[i] = v[i + w] - v[i];
+                my[i] = (valid[i] > 0.0 && valid[i + w] > 0.0) as u8 as f32;
+            }
+        }
+    }
+    ([gx, gy], [mx, my])
+}
+
+/// 1 where every pixel within `r` (square) has `valid > 0`.
+fn erode(valid: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+    let inv: Vec<f32> = valid.iter().map(|&v| (v <= 0.0) as u8 as f32).collect();
+    let b = box_blur(&inv, w, h, r);
+    b.iter().map(|&v| (v < 1e-4) as u8 as f32).collect()
+}
+
+/// The top-left corner of the `cw x ch` window of the image with the most strong, well-exposed
+/// edges: per 8x8 block, the sum of `|grad log E0|` (clamped) over pixels measured by every
+/// frame.
+fn choose_crop(input: &DeblurInput, tables: &[[f32; 256]], cw: usize, ch: usize) -> (usize, usize) {
+    let (w, h) = (input.initial.width(), input.initial.height());
+    if cw >= w && ch >= h {
+        return (0, 0);
+    }
+    let g = input.initial.guide_channel();
+    let gc = if input.initial.n_channels() >= 3 {
+        1
+    } else {
+        0
+    };
+    let bs = 8;
+    let (bw, bh) = (w / bs, h / bs);
+    let mut score = vec![0.0f64; bw * bh];
+    for by in 0..bh {
+        for bx in 0..bw {
+            let mut s = 0.0;
+            for y in by * bs..(by * bs + bs).min(h - 1) {
+                for x in bx * bs..(bx * bs + bs).min(w - 1) {
+                    let ok = input.frames.iter().enumerate().all(|(i, f)| {
+                        let z = f.channels[gc].get(x, y).round().clamp(0.0, 255.0) as usize;
+                        input.valid[i].get(x, y) > 0
+                            && tables[gc][z] > 0.0
+                            && taper_high(f.channels[gc].get(x, y) as f64) > 0.5
+                    });
+                    if !ok {
+                        continue;
+                    }
+                    let l = |x: usize, y: usize| g.get(x, y).max(1e-12).ln();
+                    let d = (l(x + 1, y) - l(x, y)).abs() + (l(x, y + 1) - l(x, y)).abs();
+                    s += d.min(1.0) as f64;
+                }
+            }
+            score[by * bw + bx] = s;
+        }
+    }
+    let (nbx, nby) = ((cw / bs).min(bw).max(1), (ch / bs).min(bh).max(1));
+    // integral image over blocks
+    let mut ii = vec![0.0f64; (bw + 1) * (bh + 1)];
+    for y in 0..bh {
+        for x in 0..bw {
+            ii[(y + 1) * (bw + 1) + x + 1] =
+                score[y * bw + x] + ii[y * (bw + 1) + x + 1] + ii[(y + 1) * (bw + 1) + x]
+                    - ii[y * (bw + 1) + x];
+        }
+    }
+    let mut best = (f64::MIN, 0, 0);
+    for y in 0..=(bh - nby) {
+        for x in 0..=(bw - nbx) {
+            let s = ii[(y + nby) * (bw + 1) + x + nbx]
+                - ii[y * (bw + 1) + x + nbx]
+                - ii[(y + nby) * (bw + 1) + x]
+                + ii[y * (bw + 1) + x];
+            if s > best.0 {
+                best = (s, x, y);
+            }
+        }
+    }
+    let x = (best.1 * bs).min(w.saturating_sub(cw));
+    let y = (best.2 * bs).min(h.saturating_sub(ch));
+    (x, y)
+}
+
+/// Rolls a grid image by an integer shift (circular).
+fn roll(v: &[f32], w: usize, h: usize, dx: isize, dy: isize) -> Vec<f32> {
+    let mut out = vec![0.0; v.len()];
+    for y in 0..h {
+        let ty = (y as isize + dy).rem_euclid(h as isize) as usize;
+        for x in 0..w {
+            let tx = (x as isize + dx).rem_euclid(w as isize) as usize;
+            out[ty * w + tx] = v[y * w + x];
+        }
+    }
+    out
+}
+
+fn rel_change(a: &[f32], b: &[f32]) -> f64 {
+    let num: f64 = a.iter().zip(b).map(|(x, y)| ((x - y) as f64).powi(2)).sum();
+    let den: f64 = a.iter().map(|&x| (x as f64).powi(2)).sum();
+    (num / den.max(1e-300)).sqrt()
+}
+
+fn kernel_rel_change(a: &Kernel, b: &Kernel) -> f64 {
+    let rms: f64 =
+        (a.data().iter().map(|&v| (v as f64).powi(2)).sum::<f64>() / a.data().len() as f64).sqrt();
+    a.rms_difference(b) / rms.max(1e-300)
+}
+
+// ---------------------------------------------------------------------------------------
+// Method::Default
+
+/// The latent system's auxiliary terms on a window: prior weights `Omega` (the data precision
+/// `sum_i W_i`, box-smoothed over the kernel radius, floored) and the weak pull towards the
+/// merge where nothing is measured.
+fn prior_terms(obs: &Observations, gw: usize, gh: usize, r: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut p = vec![0.0f32; gw * gh];
+    for wi in &obs.w {
+        for (a, &b) in p.iter_mut().zip(wi) {
+            *a += b;
+        }
+    }
+    let omega: Vec<f32> = box_blur(&p, gw, gh, r.max(1))
+        .iter()
+        .map(|&v| v.max(0.02))
+        .collect();
+    // pull strength: 1e-3 of the mean precision where no frame measures the pixel (all
+    // clipped, or the padding), nothing elsewhere
+    let mu: Vec<f32> = p
+        .iter()
+        .map(|&v| if v > 0.0 { 0.0 } else { 1e-3 })
+        .collect();
+    (omega, mu)
+}
+
+struct CropState {
+    win: Window,
+    fft: Fft2,
+    obs: Observations,
+    /// where the crop's equations are valid for kernel estimation (inside the image)
+    inside: Vec<f32>,
+}
+
+fn default_method(
+    input: &DeblurInput,
+    params: &DeblurParams,
+    progress: &mut dyn FnMut(Event),
+) -> Result<DeblurOutput> {
+    let (w, h) = (input.initial.width(), input.initial.height());
+    let n = input.frames.len();
+    let nc = input.initial.n_channels();
+    let gc = if nc >= 3 { 1 } else { 0 };
+    let ks = params.kernel_size;
+    let r = ks / 2;
+    let noise = NoiseModel {
+        shot: params.noise_shot,
+        read: params.noise_read,
+    };
+    let tables = weight_tables(input.curve, &noise);
+    let scales: Vec<f32> = input.initial.channels.iter().map(percentile99).collect();
+    let shortest = (0..n)
+        .min_by(|&a, &b| input.exposures[a].total_cmp(&input.exposures[b]))
+        .unwrap_or(0);
+
+    // ---- the crop the loop runs on ----
+    let cw = params.crop_size.min(w);
+    let ch = params.crop_size.min(h);
+    let (cx, cy) = choose_crop(input, &tables, cw, ch);
+    let win = Window::around(cx, cy, cw, ch, 2 * r + 2);
+    let (obs, _) = observations(input, &tables, gc, scales[gc], &win, None);
+    let inside = win.gather(w, h, 0.0, |_, _| 1.0);
+    let crop = CropState {
+        fft: Fft2::new(win.gw, win.gh),
+        win,
+        obs,
+        inside,
+    };
+    let (gw, gh) = (crop.win.gw, crop.win.gh);
+    let (omega, mu) = prior_terms(&crop.obs, gw, gh, r);
+    let fill = crop.win.gather_clamped(w, h, |x, y| {
+        input.initial.channels[gc].get(x, y) / scales[gc]
+    });
+    let mut e = fill.clone();
+
+    let mut kernels: Vec<Kernel> = vec![Kernel::delta(ks); n];
+    let mut records = Vec::new();
+    let kparams = kernel::GradientKernelParams {
+        gamma: params.kernel_regularisation,
+        iterations: params.kernel_iterations,
+        threshold: params.kernel_threshold,
+    };
+    for it in 0..params.max_iterations {
+        let t0 = Instant::now();
+        let old_kernels = kernels.clone();
+        // sharp estimate: the shortest frame first (least blurred), then the current E
+        let (sharp, sharp_valid): (Vec<f32>, Vec<f32>) = if it == 0 {
+            let valid: Vec<f32> = crop.obs.w[shortest]
+                .iter()
+                .map(|&v| (v > 0.0) as u8 as f32)
+                .collect();
+            (crop.obs.b[shortest].clone(), valid)
+        } else {
+            (e.clone(), crop.inside.clone())
+        };
+        let (sg, _) = gradients(&sharp, &sharp_valid, gw, gh);
+        let sharp_ok = erode(&sharp_valid, gw, gh, r + 1);
+        for i in 0..n {
+            if it == 0 && i == shortest {
+                continue;
+            }
+            let valid: Vec<f32> = crop.obs.w[i]
+                .iter()
+                .zip(&crop.inside)
+                .map(|(&v, &ins)| ((v > 0.0) && ins > 0.0) as u8 as f32)
+                .collect();
+            let (bg, bm) = gradients(&crop.obs.b[i], &valid, gw, gh);
+            let mask: [Vec<f32>; 2] = [
+                bm[0].iter().zip(&sharp_ok).map(|(a, b)| a * b).collect(),
+                bm[1].iter().zip(&sharp_ok).map(|(a, b)| a * b).collect(),
+            ];
+            let mask_sum: Vec<f32> = mask[0]
+                .iter()
+                .zip(&mask[1])
+                .map(|(a, b)| 0.5 * (a + b))
+                .collect();
+            kernels[i] = kernel::estimate_gradients(
+                &crop.fft,
+                [&sg[0], &sg[1]],
+                [&bg[0], &bg[1]],
+                &mask_sum,
+                &kernels[i],
+                &kparams,
+            );
+        }
+        // re-centre together: the mean centroid to the centre, E shifted to match
+        let (mut mx, mut my) = (0.0, 0.0);
+        for k in &kernels {
+            let (x, y) = k.centroid();
+            mx += x - r as f64;
+            my += y - r as f64;
+        }
+        let (sx, sy) = (
+            -(mx / n as f64).round() as isize,
+            -(my / n as f64).round() as isize,
+        );
+        if sx != 0 || sy != 0 {
+            for k in kernels.iter_mut() {
+                *k = k.shifted(sx, sy);
+            }
+            // K' = K shifted by s, so E' = E shifted by -s keeps K' * E' = K * E
+            e = roll(&e, gw, gh, -sx, -sy);
+        }
+        // latent step on the crop
+        let kspec: Vec<Vec<_>> = kernels
+            .iter()
+            .map(|k| crop.fft.kernel_spectrum(k.data(), ks))
+            .collect();
+        let sys = latent::WeightedSystem {
+            fft: &crop.fft,
+            b: crop.obs.b.iter().map(|v| v.as_slice()).collect(),
+            w: crop.obs.w.iter().map(|v| v.as_slice()).collect(),
+            k: kspec.iter().map(|v| v.as_slice()).collect(),
+            lambda: params.prior_weight as f32,
+            omega: [&omega, &omega],
+            mu: &mu,
+            fill: &fill,
+        };
+        let e_old = e.clone();
+        latent::solve_weighted(
+            &sys,
+            &mut e,
+            params.latent_iterations,
+            1e-4,
+            params.precondition,
+        );
+        let energy = sys.data_energy(&e) / (gw * gh) as f64;
+        let kernel_change = kernels
+            .iter()
+            .zip(&old_kernels)
+            .map(|(a, b)| kernel_rel_change(a, b))
+            .fold(0.0, f64::max);
+        let radiance_change = rel_change(&e, &e_old);
+        records.push(IterationRecord {
+            energy,
+            kernel_change,
+            radiance_change,
+            ms: t0.elapsed().as_secs_f64() * 1e3,
+        });
+        progress(Event::Advance {
+            stage: Stage::Deblur,
+            done: it + 1,
+        });
+        if it > 0 && kernel_change < params.tolerance && radiance_change < params.tolerance {
+            break;
+        }
+    }
+
+    // ---- final full-resolution solve, every channel ----
+    let t0 = Instant::now();
+    let fwin = Window::around(0, 0, w, h, r + 2);
+    let ffft = Fft2::new(fwin.gw, fwin.gh);
+    let kspec: Vec<Vec<_>> = kernels
+        .iter()
+        .map(|k| ffft.kernel_spectrum(k.data(), ks))
+        .collect();
+    let mut channels = Vec::with_capacity(nc);
+    let mut final_energy = 0.0;
+    let mut final_change = 0.0;
+    for c in 0..nc {
+        let (obs, _) = observations(input, &tables, c, scales[c], &fwin, None);
+        let (omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r);
+        let fill =
+            fwin.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y) / scales[c]);
+        let mut e = fill.clone();
+        let sys = latent::WeightedSystem {
+            fft: &ffft,
+            b: obs.b.iter().map(|v| v.as_slice()).collect(),
+            w: obs.w.iter().map(|v| v.as_slice()).collect(),
+            k: kspec.iter().map(|v| v.as_slice()).collect(),
+            lambda: params.prior_weight as f32,
+            omega: [&omega, &omega],
+            mu: &mu,
+            fill: &fill,
+        };
+        latent::solve_weighted(
+            &sys,
+            &mut e,
+            params.final_iterations,
+            1e-4,
+            params.precondition,
+        );
+        if c == gc {
+            final_energy = sys.data_energy(&e) / (fwin.gw * fwin.gh) as f64;
+            final_change = rel_change(&e, &fill);
+        }
+        let s = scales[c];
+        let plane = Plane::from_fn(w, h, |x, y| {
+            let gx = (x as isize - fwin.x0) as usize;
+            let gy = (y as isize - fwin.y0) as usize;
+            (e[gy * fwin.gw + gx] * s).max(0.0)
+        });
+        channels.push(plane);
+    }
+    records.push(IterationRecord {
+        energy: final_energy,
+        kernel_change: 0.0,
+        radiance_change: final_change,
+        ms: t0.elapsed().as_secs_f64() * 1e3,
+    });
+    Ok(DeblurOutput {
+        radiance: Image::from_planes(channels),
+        kernels,
+        curve: input.curve.clone(),
+        iterations: records,
+    })
+}
+
+// ---------------------------------------------------------------------------------------
+// Method::Paper
+
+fn paper_method(
+    input: &DeblurInput,
+    params: &DeblurParams,
+    progress: &mut dyn FnMut(Event),
+) -> Result<DeblurOutput> {
+    let (w, h) = (input.initial.width(), input.initial.height());
+    let n = input.frames.len();
+    let nc = input.initial.n_channels();
+    let gc = if nc >= 3 { 1 } else { 0 };
+    let ks = params.kernel_size;
+    let r = ks / 2;
+    let win = Window::around(0, 0, w, h, r + 1);
+    let fft = Fft2::new(win.gw, win.gh);
+    // observations B_i = g(Z_i)/dt_i, edges repeated into the padding, no weights
+    let b_spec: Vec<Vec<Vec<_>>> = (0..nc)
+        .map(|c| {
+            (0..n)
+                .map(|i| {
+                    let p = &input.frames[i].channels[c];
+                    let e = input.exposures[i] as f32;
+                    let v =
+                        win.gather_clamped(w, h, |x, y| input.curve.exposure(c, p.get(x, y)) / e);
+                    let mut s = fft.new_spectrum();
+                    fft.forward(&v, &mut s);
+                    s
+                })
+                .collect()
+        })
+        .collect();
+    let mut es: Vec<Vec<f32>> = (0..nc)
+        .map(|c| win.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y)))
+        .collect();
+    let init_mean: Vec<f64> = es
+        .iter()
+        .map(|e| e.iter().map(|&v| v as f64).sum::<f64>() / e.len() as f64)
+        .collect();
+    let mut kernels = vec![Kernel::delta(ks); n];
+    let mut records = Vec::new();
+    let mut first_energy = None;
+    for it in 0..params.max_iterations {
+        let t0 = Instant::now();
+        let old_k = kernels.clone();
+        let e_old = es[gc].clone();
+        // kernels from green
+        let mut eg = fft.new_spectrum();
+        fft.forward(&es[gc], &mut eg);
+        for i in 0..n {
+            kernels[i] = kernel::landweber_fourier(
+                &fft,
+                &eg,
+                &b_spec[gc][i],
+                &kernels[i],
+                params.paper_lambda1,
+                params.paper_beta1,
+                params.paper_kernel_steps,
+            );
+        }
+        let kspec: Vec<Vec<_>> = kernels
+            .iter()
+            .map(|k| fft.kernel_spectrum(k.data(), ks))
+            .collect();
+        for c in 0..nc {
+            latent::landweber_fourier(
+                &fft,
+                &mut es[c],
+                &b_spec[c],
+                &kspec,
+                params.paper_lambda2,
+                params.paper_beta2,
+                params.paper_latent_steps,
+            );
+            // irradiance scaling (section 3.6)
+            let m = es[c].iter().map(|&v| v as f64).sum::<f64>() / es[c].len() as f64;
+            if m > 0.0 {
+                let s = (init_mean[c] / m) as f32;
+                es[c].iter_mut().for_each(|v| *v *= s);
+            }
+        }
+        // the paper's objective on green: sum_i ||E * K_i - B_i||^2 (Parseval)
+        let mut eg = fft.new_spectrum();
+        fft.forward(&es[gc], &mut eg);
+        let mut energy = 0.0f64;
+        for i in 0..n {
+            for ((e, k), b) in eg.iter().zip(&kspec[i]).zip(&b_spec[gc][i]) {
+                energy += (e * k - b).norm_sqr() as f64;
+            }
+        }
+        let e0 = *first_energy.get_or_insert(energy.max(1e-300));
+        records.push(IterationRecord {
+            energy: energy / e0,
+            kernel_change: kernels
+                .iter()
+                .zip(&old_k)
+                .map(|(a, b)| kernel_rel_change(a, b))
+                .fold(0.0, f64::max),
+            radiance_change: rel_change(&es[gc], &e_old),
+            ms: t0.elapsed().as_secs_f64() * 1e3,
+        });
+        progress(Event::Advance {
+            stage: Stage::Deblur,
+            done: it + 1,
+        });
+    }
+    let channels = es
+        .iter()
+        .map(|e| {
+            Plane::from_fn(w, h, |x, y| {
+                let gx = (x as isize - win.x0) as usize;
+                let gy = (y as isize - win.y0) as usize;
+                e[gy * win.gw + gx].max(0.0)
+            })
+        })
+        .collect();
+    Ok(DeblurOutput {
+        radiance: Image::from_planes(channels),
+        kernels,
+        curve: input.curve.clone(),
+        iterations: records,
+    })
+}

@@ -1,0 +1,291 @@
+//! The latent step: the sharp radiance `E` of one channel with the kernels fixed.
+//!
+//! - [`solve_weighted`] (default): `min_E sum_i || sqrt(W_i) (K_i * E - B_i) ||^2
+//!   + lambda sum_x Omega(x) |grad E(x)|^2 + sum_x mu(x) (E(x) - F(x))^2` by conjugate
+//!   gradients with FFT convolutions, optionally preconditioned by the Fourier-diagonal solve
+//!   with the weights replaced by their means. `W_i` is zero at clipped, invalid and padded
+//!   pixels, so the circular FFT never couples the borders. `Omega` carries the per-pixel data
+//!   precision (so `lambda` is dimensionless) times optional IRLS weights of a sparse prior;
+//!   `mu` is a weak pull to the merge `F` where no frame measures the pixel.
+//! - [`landweber_fourier`]: the paper's unweighted Tikhonov-Landweber update (section 3.4).
+
+use crate::fft::{multiply, Fft2, C32};
+use rayon::prelude::*;
+
+/// Chunk length for deterministic parallel reductions (fixed, independent of threads).
+const CHUNK: usize = 1 << 14;
+
+/// `sum a b` in f64 with fixed chunking (identical for any thread count).
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f64 {
+    let parts: Vec<f64> = a
+        .par_chunks(CHUNK)
+        .zip(b.par_chunks(CHUNK))
+        .map(|(a, b)| a.iter().zip(b).map(|(&x, &y)| x as f64 * y as f64).sum())
+        .collect();
+    parts.iter().sum()
+}
+
+/// One channel's weighted deconvolution problem on an FFT grid.
+pub(crate) struct WeightedSystem<'a> {
+    pub fft: &'a Fft2,
+    /// Observations `B_i` on the grid (any value where the weight is 0).
+    pub b: Vec<&'a [f32]>,
+    /// Weights `W_i` on the grid.
+    pub w: Vec<&'a [f32]>,
+    /// Kernel spectra on the grid.
+    pub k: Vec<&'a [C32]>,
+    /// Gradient prior weight (dimensionless).
+    pub lambda: f32,
+    /// Per-pixel prior weights for the x and y gradients.
+    pub omega: [&'a [f32]; 2],
+    /// Per-pixel pull strength `mu` towards `fill`.
+    pub mu: &'a [f32],
+    pub fill: &'a [f32],
+}
+
+impl WeightedSystem<'_> {
+    fn apply(&self, e: &[f32], out: &mut [f32]) {
+        let fft = self.fft;
+        let (gw, gh) = (fft.width(), fft.height());
+        let mut es = fft.new_spectrum();
+        fft.forward(e, &mut es);
+        let mut acc = fft.new_spectrum();
+        let mut spec = fft.new_spectrum();
+        let mut tmp = vec![0.0f32; gw * gh];
+        for i in 0..self.b.len() {
+            spec.copy_from_slice(&es);
+            multiply(&mut spec, self.k[i], false);
+            fft.inverse(&mut spec, &mut tmp);
+            tmp.par_iter_mut()
+                .zip(self.w[i].par_iter())
+                .for_each(|(t, &w)| *t *= w);
+            fft.forward(&tmp, &mut spec);
+            multiply(&mut spec, self.k[i], true);
+            acc.par_iter_mut()
+                .zip(spec.par_iter())
+                .for_each(|(a, s)| *a += s);
+        }
+        fft.inverse(&mut acc, out);
+        self.add_prior(e, out);
+    }
+
+    /// `out += lambda D^T Omega D e + mu e` (circular forward differences).
+    fn add_prior(&self, e: &[f32], out: &mut [f32]) {
+        let (gw, gh) = (self.fft.width(), self.fft.height());
+        let l = self.lambda;
+        let [ox, oy] = self.omega;
+        out.par_chunks_mut(gw).enumerate().for_each(|(y, row)| {
+            let yn = (y + 1) % gh;
+            let yp = (y + gh - 1) % gh;
+            for (x, o) in row.iter_mut().enumerate() {
+                let xn = (x + 1) % gw;
+                let xp = (x + gw - 1) % gw;
+                let i = y * gw + x;
+                let v = e[i];
+                // D_x e at i and at its left neighbour; D^T v (i) = v(i - 1) - v(i)
+                let gx = ox[i] * (e[y * gw + xn] - v);
+                let gxl = ox[y * gw + xp] * (v - e[y * gw + xp]);
+                let gy = oy[i] * (e[yn * gw + x] - v);
+                let gyu = oy[yp * gw + x] * (v - e[yp * gw + x]);
+                *o += l * (gxl - gx + gyu - gy) + self.mu[i] * v;
+            }
+        });
+    }
+
+    fn rhs(&self) -> Vec<f32> {
+        let fft = self.fft;
+        let (gw, gh) = (fft.width(), fft.height());
+        let mut acc = fft.new_spectrum();
+        let mut spec = fft.new_spectrum();
+        let mut tmp = vec![0.0f32; gw * gh];
+        for i in 0..self.b.len() {
+            tmp.par_iter_mut()
+                .zip(self.b[i].par_iter().zip(self.w[i].par_iter()))
+                .for_each(|(t, (&b, &w))| *t = if w > 0.0 { b * w } else { 0.0 });
+            fft.forward(&tmp, &mut spec);
+            multiply(&mut spec, self.k[i], true);
+            acc.par_iter_mut()
+                .zip(spec.par_iter())
+                .for_each(|(a, s)| *a += s);
+        }
+        let mut out = vec![0.0f32; gw * gh];
+        fft.inverse(&mut acc, &mut out);
+        out.par_iter_mut()
+            .zip(self.mu.par_iter().zip(self.fill.par_iter()))
+            .for_each(|(o, (&m, &f))| *o += m * f);
+        out
+    }
+
+    /// The Fourier-diagonal preconditioner `1 / (sum_i mean(W_i) |K_i|^2
+    /// + lambda mean(Omega) |D|^2 + mean(mu))`.
+    fn preconditioner(&self) -> Vec<f32> {
+        let fft = self.fft;
+        let (gw, gh) = (fft.width(), fft.height());
+        let n = (gw * gh) as f64;
+        let mean = |v: &[f32]| (v.iter().map(|&x| x as f64).sum::<f64>() / n) as f32;
+        let wm: Vec<f32> = self.w.iter().map(|w| mean(w)).collect();
+        let om = 0.5 * (mean(self.omega[0]) + mean(self.omega[1]));
+        let mm = mean(self.mu);
+        let wc = gw / 2 + 1;
+        let mut p = vec![0.0f32; fft.spectrum_len()];
+        // spectrum is column-major: index kx * gh + ky
+        p.par_chunks_mut(gh).enumerate().for_each(|(kx, col)| {
+            let ax = 2.0 * std::f32::consts::PI * kx as f32 / gw as f32;
+            for (ky, v) in col.iter_mut().enumerate() {
+                let ay = 2.0 * std::f32::consts::PI * ky as f32 / gh as f32;
+                let d2 = 2.0 - 2.0 * ax.cos() + 2.0 - 2.0 * ay.cos();
+                let idx = kx * gh + ky;
+                let mut s = self.lambda * om * d2 + mm;
+                for (i, k) in self.k.iter().enumerate() {
+                    s += wm[i] * k[idx].norm_sqr();
+                }
+                *v = 1.0 / s.max(1e-12);
+            }
+        });
+        debug_assert_eq!(p.len(), wc * gh);
+        p
+    }
+
+    /// `0.5 E^T A E - E^T rhs` relative value is not needed; the weighted data energy
+    /// `sum_i sum_x W_i (K_i * E - B_i)^2` is (for the iteration records).
+    pub fn data_energy(&self, e: &[f32]) -> f64 {
+        let fft = self.fft;
+        let (gw, gh) = (fft.width(), fft.height());
+        let mut es = fft.new_spectrum();
+        fft.forward(e, &mut es);
+        let mut spec = fft.new_spectrum();
+        let mut tmp = vec![0.0f32; gw * gh];
+        let mut total = 0.0;
+        for i in 0..self.b.len() {
+            spec.copy_from_slice(&es);
+            multiply(&mut spec, self.k[i], false);
+            fft.inverse(&mut spec, &mut tmp);
+            let parts: Vec<f64> = tmp
+                .par_chunks(CHUNK)
+                .zip(self.b[i].par_chunks(CHUNK).zip(self.w[i].par_chunks(CHUNK)))
+                .map(|(t, (b, w))| {
+                    t.iter()
+                        .zip(b.iter().zip(w))
+                        .map(|(&t, (&b, &w))| {
+                            if w > 0.0 {
+                                w as f64 * ((t - b) as f64).powi(2)
+                            } else {
+                                0.0
+                            }
+                        })
+                        .sum()
+                })
+                .collect();
+            total += parts.iter().sum::<f64>();
+        }
+        total
+    }
+}
+
+/// Solves the weighted system by (preconditioned) conjugate gradients from `e`, at most
+/// `iterations` steps or until the residual norm falls below `tol` times the first one.
+/// Returns the number of steps taken.
+pub(crate) fn solve_weighted(
+    sys: &WeightedSystem,
+    e: &mut [f32],
+    iterations: usize,
+    tol: f64,
+    precondition: bool,
+) -> usize {
+    let n = e.len();
+    let fft = sys.fft;
+    let rhs = sys.rhs();
+    let mut ae = vec![0.0f32; n];
+    sys.apply(e, &mut ae);
+    let mut r: Vec<f32> = rhs.iter().zip(&ae).map(|(b, a)| b - a).collect();
+    drop(rhs);
+    let pre = if precondition {
+        Some(sys.preconditioner())
+    } else {
+        None
+    };
+    let apply_pre = |r: &[f32], z: &mut [f32]| match &pre {
+        Some(p) => {
+            let mut s = fft.new_spectrum();
+            fft.forward(r, &mut s);
+            s.par_iter_mut()
+                .zip(p.par_iter())
+                .for_each(|(v, &q)| *v *= q);
+            fft.inverse(&mut s, z);
+        }
+        None => z.copy_from_slice(r),
+    };
+    let mut z = vec![0.0f32; n];
+    apply_pre(&r, &mut z);
+    let mut d = z.clone();
+    let mut rz = dot(&r, &z);
+    let r0 = dot(&r, &r).sqrt().max(1e-30);
+    let mut steps = 0;
+    let mut ad = ae;
+    for _ in 0..iterations {
+        if dot(&r, &r).sqrt() <= tol * r0 {
+            break;
+        }
+        sys.apply(&d, &mut ad);
+        let dad = dot(&d, &ad);
+        if dad <= 0.0 || !dad.is_finite() {
+            break;
+        }
+        let a = (rz / dad) as f32;
+        e.par_iter_mut()
+            .zip(d.par_iter())
+            .for_each(|(x, &di)| *x += a * di);
+        r.par_iter_mut()
+            .zip(ad.par_iter())
+            .for_each(|(x, &v)| *x -= a * v);
+        apply_pre(&r, &mut z);
+        let rz_new = dot(&r, &z);
+        let b = (rz_new / rz) as f32;
+        d.par_iter_mut()
+            .zip(z.par_iter())
+            .for_each(|(di, &zi)| *di = zi + b * *di);
+        rz = rz_new;
+        steps += 1;
+    }
+    steps
+}
+
+/// The paper's latent update (section 3.4): `inner` Landweber steps
+/// `E <- E + beta ( (sum_i K_i* B_i) / (sum_i |K_i|^2 + lambda^2) - E )` in the Fourier
+/// domain, each followed by setting negatives to zero. `b_spec` are the observations'
+/// spectra, `k_spec` the kernels'.
+pub(crate) fn landweber_fourier(
+    fft: &Fft2,
+    e: &mut [f32],
+    b_spec: &[Vec<C32>],
+    k_spec: &[Vec<C32>],
+    lambda: f64,
+    beta: f64,
+    inner: usize,
+) {
+    let l2 = (lambda * lambda) as f32;
+    let beta = beta as f32;
+    let mut target = fft.new_spectrum();
+    for (idx, t) in target.iter_mut().enumerate() {
+        let mut num = C32::new(0.0, 0.0);
+        let mut den = l2;
+        for (b, k) in b_spec.iter().zip(k_spec) {
+            num += k[idx].conj() * b[idx];
+            den += k[idx].norm_sqr();
+        }
+        *t = num / den;
+    }
+    let mut s = fft.new_spectrum();
+    for _ in 0..inner {
+        fft.forward(e, &mut s);
+        for (v, t) in s.iter_mut().zip(&target) {
+            *v += (t - *v) * beta;
+        }
+        fft.inverse(&mut s, e);
+        for v in e.iter_mut() {
+            if *v < 0.0 {
+                *v = 0.0;
+            }
+        }
+    }
+}
