@@ -344,7 +344,7 @@ fn normal(rng: &mut impl Rng) -> f64 {
 
 /// A random camera-shake trajectory of extent `length_px` (forward.py's `shake_kernel`):
 /// Brownian velocity with occasional sharp turns, integrated over 1000 steps, scaled to the
-/// extent, splatted bilinearly with a slowly varying dwell weight into an odd square of side
+/// extent and centred on its bounding box, splatted bilinearly with a slowly varying dwell weight into an odd square of side
 /// `(ceil(L) + 3) | 1`, normalised to sum 1. `length_px <= 0.5` gives a 3x3 delta.
 pub fn shake_kernel(rng: &mut impl Rng, length_px: f64) -> Plane<f64> {
     const STEPS: usize = 1000;
@@ -372,20 +372,22 @@ pub fn shake_kernel(rng: &mut impl Rng, length_px: f64) -> Plane<f64> {
         pos[1] += v[1];
         p.push(pos);
     }
-    let mean = [
-        p.iter().map(|q| q[0]).sum::<f64>() / STEPS as f64,
-        p.iter().map(|q| q[1]).sum::<f64>() / STEPS as f64,
-    ];
-    for q in p.iter_mut() {
-        q[0] -= mean[0];
-        q[1] -= mean[1];
-    }
-    let ptp = |d: usize| {
-        let (lo, hi) = p
-            .iter()
+    let range = |p: &[[f64; 2]], d: usize| {
+        p.iter()
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), q| {
                 (l.min(q[d]), h.max(q[d]))
-            });
+            })
+    };
+    // centred on its bounding box (forward.py centres on the mean, which can push a long
+    // path out of the square and cut it); centre_kernel then moves the centroid
+    let (rx, ry) = (range(&p, 0), range(&p, 1));
+    let mid = [(rx.0 + rx.1) / 2.0, (ry.0 + ry.1) / 2.0];
+    for q in p.iter_mut() {
+        q[0] -= mid[0];
+        q[1] -= mid[1];
+    }
+    let ptp = |d: usize| {
+        let (lo, hi) = range(&p, d);
         hi - lo
     };
     let ext = ptp(0).max(ptp(1)).max(1e-9);
