@@ -7,7 +7,13 @@ pub mod read;
 pub mod times;
 pub mod write;
 
-pub use decode::{load_bracket, load_frame};
-pub use read::read_radiance;
+pub use decode::{
+    decode_codes, load_bracket, load_bracket_with, load_frame, load_frame_with, Limits, MAX_PIXELS,
+    MIN_SIDE,
+};
+pub use exif::{parse_exif, ExifRecord, ExifTime, MAX_EXIF_EXPOSURE_S};
+pub use read::{count_non_finite, read_radiance};
 pub use times::parse_times;
-pub use write::{atomic_write, write_ldr, write_radiance, HdrFormat, WriteOptions};
+pub use write::{
+    atomic_write, write_ldr, write_radiance, HdrFormat, WriteOptions, HDR_EXTENSIONS, JPEG_QUALITY,
+};
