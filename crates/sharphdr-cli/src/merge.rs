@@ -49,6 +49,24 @@ pub struct Args {
     /// Keep the classic (non-deblurred) result.
     #[arg(long = "no-deblur")]
     pub no_deblur: bool,
+    /// Deblurring method: `default` (weighted, gradient-domain, works on real brackets) or
+    /// `paper` (Lu et al. 2009 as written, for reference).
+    #[arg(long, value_enum, default_value_t = MethodArg::Default)]
+    pub method: MethodArg,
+    /// Side of the blur kernels in pixels (odd, 3..=101, smaller than the image).
+    #[arg(long = "kernel-size", default_value_t = 31)]
+    pub kernel_size: usize,
+    /// Write the estimated kernels here: kernel-<i>.png (scaled to the maximum, enlarged) and
+    /// kernels.json (raw values, size, centroid).
+    #[arg(long)]
+    pub kernels: Option<PathBuf>,
+}
+
+/// `--method`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MethodArg {
+    Default,
+    Paper,
 }
 
 fn check_ext(path: &Path, allowed: &[&str], what: &str) -> Result<(), Failure> {
@@ -121,6 +139,34 @@ pub fn run(a: Args) -> Result<(), Failure> {
         }
     }
 
+    if a.kernel_size % 2 == 0 || !(3..=101).contains(&a.kernel_size) {
+        return Err(usage(format!(
+            "--kernel-size {}: expected an odd number 3..=101",
+            a.kernel_size
+        )));
+    }
+    if let Some(d) = &a.kernels {
+        if !d.is_dir() {
+            return Err(usage(format!(
+                "--kernels {}: the folder does not exist",
+                d.display()
+            )));
+        }
+    }
+    let deblur = if a.no_deblur {
+        None
+    } else {
+        let base = match a.method {
+            MethodArg::Default => sharphdr::deblur::DeblurParams::default(),
+            MethodArg::Paper => sharphdr::deblur::DeblurParams::paper(),
+        };
+        Some(sharphdr::deblur::DeblurParams {
+            kernel_size: a.kernel_size,
+            seed: a.seed,
+            ..base
+        })
+    };
+
     let t_start = Instant::now();
     let t0 = Instant::now();
     let bracket = io::load_bracket(&a.images, times.as_deref())?;
@@ -140,6 +186,14 @@ pub fn run(a: Args) -> Result<(), Failure> {
             })
         })
         .collect();
+    if !a.no_deblur && a.kernel_size >= bracket.width().min(bracket.height()) {
+        return Err(usage(format!(
+            "--kernel-size {} is not smaller than the image ({}x{})",
+            a.kernel_size,
+            bracket.width(),
+            bracket.height()
+        )));
+    }
     let reference = a.reference.map(|r| {
         bracket
             .frames()
@@ -160,6 +214,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         reference,
         no_align: a.no_align,
         response_in,
+        deblur,
         response: sharphdr::ResponseParams {
             seed: a.seed,
             ..Default::default()
@@ -200,6 +255,12 @@ pub fn run(a: Args) -> Result<(), Failure> {
         rec.timings
             .push(("preview", t0.elapsed().as_secs_f64() * 1e3));
     }
+    if let Some(d) = &a.kernels {
+        if !rec.kernels.is_empty() {
+            let exposures: Vec<f64> = times_s.clone();
+            sharphdr::deblur::write_kernels(d, &rec.kernels, &exposures)?;
+        }
+    }
     if let Some(p) = &a.response {
         let csv = rec.response.to_csv();
         io::atomic_write(p, |tmp| {
@@ -225,6 +286,14 @@ pub fn run(a: Args) -> Result<(), Failure> {
             "alignment": rec.alignment,
             "milliseconds": stages,
             "warnings": rec.warnings,
+            "deblur": if a.no_deblur { serde_json::Value::Null } else {
+                serde_json::json!({
+                    "method": format!("{:?}", a.method).to_lowercase(),
+                    "kernel_size": a.kernel_size,
+                    "iterations": rec.iterations,
+                    "kernel_centroids": rec.kernels.iter().map(|k| k.centroid()).collect::<Vec<_>>(),
+                })
+            },
         });
         let text = serde_json::to_string_pretty(&report).context("serialising the report")?;
         io::atomic_write(p, |tmp| {

@@ -2,6 +2,7 @@
 
 use crate::align::{self, AlignParams, Transform};
 use crate::bracket::Bracket;
+use crate::deblur::{self, DeblurInput, DeblurParams, IterationRecord, Kernel};
 use crate::error::{Error, Result};
 use crate::image::{Image, Plane};
 use crate::merge;
@@ -21,13 +22,21 @@ pub struct Params {
     pub response: ResponseParams,
     /// Use this response instead of recovering one.
     pub response_in: Option<ResponseCurve>,
+    /// Run the joint deblurring after the merge (`None`: the classic result).
+    pub deblur: Option<DeblurParams>,
 }
 
 /// What [`reconstruct`] produces.
 #[derive(Clone, Debug)]
 pub struct Reconstruction {
-    /// Linear radiance in the reference frame's geometry.
+    /// Linear radiance in the reference frame's geometry (the sharp one when deblurring ran).
     pub radiance: Image,
+    /// The classic (merged, not deblurred) radiance, when deblurring ran.
+    pub classic: Option<Image>,
+    /// Per frame (sorted order), its blur kernel (empty when deblurring did not run).
+    pub kernels: Vec<Kernel>,
+    /// The deblur loop's record per iteration (empty when it did not run).
+    pub iterations: Vec<IterationRecord>,
     pub response: ResponseCurve,
     /// Per frame (sorted order), its motion against the reference.
     pub alignment: Vec<Transform>,
@@ -158,6 +167,32 @@ pub fn reconstruct(
     });
     timings.push(("merge", ms));
 
+    // ---- deblur ----
+    let (radiance, classic, curve, kernels, iterations) = match &params.deblur {
+        None => (merged.radiance, None, curve, Vec::new(), Vec::new()),
+        Some(dp) => {
+            let t0 = Instant::now();
+            let input = DeblurInput {
+                frames: &frames,
+                valid: &valid,
+                exposures: &exposures,
+                curve: &curve,
+                initial: &merged.radiance,
+                reference,
+            };
+            let out = deblur::deblur(&input, dp, progress)?;
+            timings.push(("deblur", t0.elapsed().as_secs_f64() * 1e3));
+            (
+                out.radiance,
+                Some(merged.radiance),
+                out.curve,
+                out.kernels,
+                out.iterations,
+            )
+        }
+    };
+    drop(frames);
+
     let max_rot = alignment
         .iter()
         .map(|t| t.theta_deg.abs())
@@ -173,7 +208,10 @@ pub fn reconstruct(
     }
 
     Ok(Reconstruction {
-        radiance: merged.radiance,
+        radiance,
+        classic,
+        kernels,
+        iterations,
         response: curve,
         alignment,
         trusted: merged.trusted,
