@@ -4,7 +4,7 @@ pub mod debevec1997;
 pub mod sampling;
 pub mod weights;
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::image::{Image, Plane};
 
 /// The inverse camera response per channel: `g[c][z]` is the natural log of the relative
@@ -41,15 +41,33 @@ impl ResponseCurve {
     }
 }
 
+/// How red and blue are balanced against green after the per-channel solves (paper 3.6).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum ColourBalance {
+    /// Every channel keeps its own anchor `g(128) = 0`: a surface that reaches code 128 in
+    /// every channel of a frame is neutral.
+    Anchor,
+    /// Red and blue are shifted by the least-squares offset that brings their curve onto
+    /// green's over the mid codes 16..=239, weighted by how well both channels are sampled
+    /// at each code (the paper's assumption: the three responses are very similar). More
+    /// robust than one code's anchor against noise in either curve.
+    LeastSquares,
+}
+
 /// Parameters of [`recover`].
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ResponseParams {
-    /// Smoothness weight lambda on g'' (Debevec's lambda), relative to the data term.
+    /// Smoothness weight lambda on g'' (Debevec's lambda), relative to the average data
+    /// weight per code (dimensionless). Default 50; range `[0, 1e6]`; larger values give a
+    /// smoother curve but bias the strongly curved dark end.
     pub smoothness: f64,
-    /// Number of sample pixels.
+    /// Number of sample pixels per channel. Default 1000; at least 16 (more only cost a
+    /// little assembly time: O(samples x frames^2)).
     pub samples: usize,
-    /// Seed for the sample choice.
+    /// Seed for the sample choice (ChaCha8). Default 0.
     pub seed: u64,
+    /// Colour balance of red and blue against green. Default [`ColourBalance::LeastSquares`].
+    pub balance: ColourBalance,
 }
 
 impl Default for ResponseParams {
@@ -58,12 +76,103 @@ impl Default for ResponseParams {
             smoothness: 50.0,
             samples: 1000,
             seed: 0,
+            balance: ColourBalance::LeastSquares,
+        }
+    }
+}
+
+/// Checks the shapes shared by [`recover`] and the merge: same count of frames, masks and
+/// exposures, same sizes and channel counts, positive finite exposures.
+pub(crate) fn check_inputs(frames: &[Image], valid: &[Plane<u8>], exposures: &[f64]) -> Result<()> {
+    if frames.is_empty() {
+        return Err(Error::Bracket("no frames given".into()));
+    }
+    if valid.len() != frames.len() || exposures.len() != frames.len() {
+        return Err(Error::InvalidParameter(format!(
+            "{} frames but {} validity masks and {} exposures; expected one of each per frame",
+            frames.len(),
+            valid.len(),
+            exposures.len()
+        )));
+    }
+    let (w, h, nc) = (
+        frames[0].width(),
+        frames[0].height(),
+        frames[0].n_channels(),
+    );
+    if nc != 1 && nc != 3 {
+        return Err(Error::Bracket(format!(
+            "frames have {nc} channels; expected 1 (grey) or 3 (RGB)"
+        )));
+    }
+    for (i, (f, v)) in frames.iter().zip(valid).enumerate() {
+        if f.width() != w || f.height() != h || f.n_channels() != nc {
+            return Err(Error::Bracket(format!(
+                "frame {i} is {}x{} with {} channel(s); frame 0 is {w}x{h} with {nc}",
+                f.width(),
+                f.height(),
+                f.n_channels()
+            )));
+        }
+        if v.width() != w || v.height() != h {
+            return Err(Error::InvalidParameter(format!(
+                "validity mask {i} is {}x{}; expected {w}x{h}",
+                v.width(),
+                v.height()
+            )));
+        }
+    }
+    if let Some((i, t)) = exposures
+        .iter()
+        .enumerate()
+        .find(|(_, t)| !(t.is_finite() && **t > 0.0))
+    {
+        return Err(Error::InvalidParameter(format!(
+            "exposure {i} is {t}; expected a positive finite relative exposure"
+        )));
+    }
+    Ok(())
+}
+
+/// Makes `g` non-decreasing by pool-adjacent-violators (the least-squares monotone fit, so a
+/// correct curve is untouched and a noisy wiggle is flattened only where it decreases).
+pub(crate) fn make_monotone(g: &mut [f64; 256]) {
+    // blocks of (sum, count)
+    let mut blocks: Vec<(f64, usize)> = Vec::with_capacity(256);
+    for &v in g.iter() {
+        blocks.push((v, 1));
+        while blocks.len() >= 2 {
+            let (s1, n1) = blocks[blocks.len() - 1];
+            let (s0, n0) = blocks[blocks.len() - 2];
+            if s0 / n0 as f64 > s1 / n1 as f64 {
+                blocks.pop();
+                let last = blocks.len() - 1;
+                blocks[last] = (s0 + s1, n0 + n1);
+            } else {
+                break;
+            }
+        }
+    }
+    let mut z = 0;
+    for (s, n) in blocks {
+        for _ in 0..n {
+            g[z] = s / n as f64;
+            z += 1;
         }
     }
 }
 
 /// Recovers g from aligned frames (codes in `[0, 255]`, short to long), their validity masks
-/// and relative exposures; `reference` is the frame whose edges decide the flat regions.
+/// (1 = the pixel came from inside the frame) and relative exposures; `reference` is the
+/// frame whose flat regions give the samples (see [`sampling`]).
+///
+/// Per channel: Debevec & Malik's least squares ([`debevec1997`]) with hat weights (zero at 0
+/// and 255), smoothness `params.smoothness` on g'', fractional (16-bit) codes rounded to the
+/// nearest of the 256 bins; then made monotone ([`make_monotone`]) and, for RGB, balanced
+/// against green ([`ColourBalance`]). Green (or the only channel) has `g(128) = 0`.
+///
+/// Errors: inconsistent inputs ([`Error::InvalidParameter`], [`Error::Bracket`]), fewer than
+/// two frames, or data that cannot determine the curve ([`Error::Numerical`]).
 pub fn recover(
     frames: &[Image],
     valid: &[Plane<u8>],
@@ -71,8 +180,93 @@ pub fn recover(
     reference: usize,
     params: &ResponseParams,
 ) -> Result<ResponseCurve> {
-    let _ = (frames, valid, exposures, reference, params);
-    todo!("response helper")
+    check_inputs(frames, valid, exposures)?;
+    if frames.len() < 2 {
+        return Err(Error::Bracket(
+            "response recovery needs at least two exposures".into(),
+        ));
+    }
+    if reference >= frames.len() {
+        return Err(Error::InvalidParameter(format!(
+            "reference frame {reference} is out of range; there are {} frames",
+            frames.len()
+        )));
+    }
+    if !(params.smoothness.is_finite() && (0.0..=1e6).contains(&params.smoothness)) {
+        return Err(Error::InvalidParameter(format!(
+            "response smoothness {} is out of range; expected 0..=1e6",
+            params.smoothness
+        )));
+    }
+    if params.samples < 16 {
+        return Err(Error::InvalidParameter(format!(
+            "response samples {} is too few; expected at least 16",
+            params.samples
+        )));
+    }
+    let n = frames.len();
+    let nc = frames[0].n_channels();
+    let log_t: Vec<f64> = exposures.iter().map(|t| t.ln()).collect();
+    let mut curves = Vec::with_capacity(nc);
+    let mut counts = Vec::with_capacity(nc);
+    for c in 0..nc {
+        let idx = sampling::select(frames, valid, reference, c, params.samples, params.seed);
+        let mut codes = Vec::with_capacity(idx.len() * n);
+        let mut count = [0.0f64; 256];
+        for &p in &idx {
+            for f in frames {
+                let z = f.channels[c].data()[p].round().clamp(0.0, 255.0) as u8;
+                codes.push(z);
+                count[z as usize] += weights::hat(z as f64);
+            }
+        }
+        let mut g = debevec1997::solve(&debevec1997::System {
+            codes: &codes,
+            log_t: &log_t,
+            lambda: params.smoothness,
+        })
+        .map_err(|e| match e {
+            Error::Numerical(m) => {
+                Error::Numerical(format!("{m} (channel {c} of {nc}, {} samples)", idx.len()))
+            }
+            e => e,
+        })?;
+        make_monotone(&mut g);
+        curves.push(g);
+        counts.push(count);
+    }
+    if nc == 3 {
+        for c in [0, 2] {
+            let off = match params.balance {
+                ColourBalance::Anchor => -curves[c][128],
+                ColourBalance::LeastSquares => {
+                    let (mut s, mut m) = (0.0, 0.0);
+                    for z in 16..=239 {
+                        let wz = counts[c][z].min(counts[1][z]);
+                        s += wz * (curves[1][z] - curves[c][z]);
+                        m += wz;
+                    }
+                    if m > 0.0 {
+                        s / m
+                    } else {
+                        -curves[c][128]
+                    }
+                }
+            };
+            for v in curves[c].iter_mut() {
+                *v += off;
+            }
+        }
+    }
+    // green (or grey) at code 128 is exactly 0
+    let gc = if nc == 3 { 1 } else { 0 };
+    let s = curves[gc][128];
+    for t in curves.iter_mut() {
+        for v in t.iter_mut() {
+            *v -= s;
+        }
+    }
+    Ok(ResponseCurve { g: curves })
 }
 
 impl ResponseCurve {
