@@ -505,6 +505,7 @@ fn exr_round_trips_half_and_float_with_attributes() {
             ("software".into(), "sharphdr test".into()),
             ("exposures".into(), "1/8 1 8".into()),
         ],
+        compression: io::ExrCompression::Zip,
     };
     let p = dir.path().join("half.exr");
     io::write_radiance(&p, &img, &opts).unwrap();
@@ -548,6 +549,20 @@ fn exr_round_trips_half_and_float_with_attributes() {
     };
     io::write_radiance(&p, &img, &opts).unwrap();
     assert_eq!(io::read_radiance(&p).unwrap(), img); // bit-exact
+                                                     // every offered compression is lossless
+    for c in [
+        io::ExrCompression::None,
+        io::ExrCompression::Rle,
+        io::ExrCompression::Zip,
+        io::ExrCompression::Piz,
+    ] {
+        let o = WriteOptions {
+            compression: c,
+            ..opts.clone()
+        };
+        io::write_radiance(&p, &img, &o).unwrap();
+        assert_eq!(io::read_radiance(&p).unwrap(), img, "{c:?}");
+    }
 
     // grey images become RGB with the channel repeated
     let grey = Image::from_planes(vec![img.channels[0].clone()]);
@@ -795,4 +810,87 @@ fn read_only_folder_gives_io_error_naming_the_path() {
     assert!(e.to_string().contains("ro/out.exr"), "{e}");
     assert!(entries(&ro).is_empty());
     std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o755)).unwrap();
+}
+
+/// Timing of the timed path on the 2000x1500 five-frame case (not a pass/fail test; run with
+/// `cargo test -p sharphdr --test io -- --ignored --nocapture timing`).
+#[test]
+#[ignore]
+fn timing_big_decode_and_exr_write() {
+    use std::time::Instant;
+    let dir = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../../evalout/big/stilllife-2000x1500-shake5"
+    ));
+    let paths: Vec<PathBuf> = (0..5).map(|i| dir.join(format!("frame{i}.jpg"))).collect();
+    if !paths[0].exists() {
+        return;
+    }
+    let times: Vec<Seconds> = (0..5).map(|i| Seconds(2f64.powi(i))).collect();
+    let mut best = f64::MAX;
+    let mut bracket = None;
+    for _ in 0..3 {
+        let t = Instant::now();
+        bracket = Some(io::load_bracket(&paths, Some(&times)).unwrap());
+        best = best.min(t.elapsed().as_secs_f64());
+    }
+    let b = bracket.unwrap();
+    eprintln!(
+        "load_bracket 5 x {}x{}: {:.1} ms (best of 3, {} threads)",
+        b.width(),
+        b.height(),
+        best * 1e3,
+        rayon::current_num_threads()
+    );
+    let t = Instant::now();
+    let _ = io::load_frame(&paths[0], Some(Seconds(1.0))).unwrap();
+    eprintln!("load_frame 1: {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
+
+    // the case's ground-truth radiance (a real HDR image of that size)
+    let img = io::read_radiance(&dir.join("gt.exr")).unwrap();
+    assert_eq!((img.width(), img.height()), (b.width(), b.height()));
+    let out = tempfile::tempdir().unwrap();
+    use exr::compression::Compression as C;
+    for (name, c) in [
+        ("none", C::Uncompressed),
+        ("rle", C::RLE),
+        ("zips", C::ZIP1),
+        ("zip", C::ZIP16),
+        ("piz", C::PIZ),
+        ("pxr24", C::PXR24),
+    ] {
+        for float32 in [false, true] {
+            let p = out.path().join(format!("{name}-{float32}.exr"));
+            let opts = WriteOptions {
+                float32,
+                ..Default::default()
+            };
+            let mut best = f64::MAX;
+            for _ in 0..2 {
+                let t = Instant::now();
+                io::write::write_exr_with(&p, &img, &opts, c).unwrap();
+                best = best.min(t.elapsed().as_secs_f64());
+            }
+            let size = std::fs::metadata(&p).unwrap().len();
+            eprintln!(
+                "exr {name:6} {}: {:7.1} ms, {:6.2} MB",
+                if float32 { "f32 " } else { "half" },
+                best * 1e3,
+                size as f64 / 1e6
+            );
+        }
+    }
+    for name in ["x.exr", "x.hdr", "x.pfm"] {
+        let p = out.path().join(name);
+        let t = Instant::now();
+        io::write_radiance(&p, &img, &WriteOptions::default()).unwrap();
+        let w = t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let _ = io::read_radiance(&p).unwrap();
+        eprintln!(
+            "write_radiance {name}: {:.1} ms, read {:.1} ms",
+            w * 1e3,
+            t.elapsed().as_secs_f64() * 1e3
+        );
+    }
 }

@@ -15,5 +15,6 @@ pub use exif::{parse_exif, ExifRecord, ExifTime, MAX_EXIF_EXPOSURE_S};
 pub use read::{count_non_finite, read_radiance};
 pub use times::parse_times;
 pub use write::{
-    atomic_write, write_ldr, write_radiance, HdrFormat, WriteOptions, HDR_EXTENSIONS, JPEG_QUALITY,
+    atomic_write, write_ldr, write_radiance, ExrCompression, HdrFormat, WriteOptions,
+    HDR_EXTENSIONS, JPEG_QUALITY,
 };

@@ -53,6 +53,40 @@ pub struct WriteOptions {
     /// fill the standard EXR attributes of those names; others become custom text attributes.
     /// Ignored by .hdr and .pfm.
     pub attributes: Vec<(String, String)>,
+    /// EXR compression (lossless); default [`ExrCompression::Rle`].
+    pub compression: ExrCompression,
+}
+
+/// Lossless OpenEXR compressions offered by [`write_radiance`].
+///
+/// Measured writing a 2000x1500 RGB half image (the `big` case's ground truth) on the shared
+/// 2-core machine: none 55 ms / 18.0 MB, RLE 124 ms / 16.9 MB, ZIP (16 lines) 1160-1760 ms /
+/// 13.5 MB, PIZ 710-1580 ms / 15.0 MB (the `exr` crate deflates at level 4). ZIP and PIZ cost
+/// more than the whole merge, so the default is RLE: cheap, and it still shrinks the flat
+/// (clipped, black, masked) regions of merged results (a frame-derived image: 18.0 -> 8.7 MB).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ExrCompression {
+    /// No compression (fastest, largest).
+    None,
+    /// Run-length encoding (the default).
+    #[default]
+    Rle,
+    /// Deflate over blocks of 16 scan lines (small files, slow to write).
+    Zip,
+    /// Wavelet + Huffman (small files for noisy images, slow to write).
+    Piz,
+}
+
+impl ExrCompression {
+    fn to_exr(self) -> exr::compression::Compression {
+        use exr::compression::Compression as C;
+        match self {
+            ExrCompression::None => C::Uncompressed,
+            ExrCompression::Rle => C::RLE,
+            ExrCompression::Zip => C::ZIP16,
+            ExrCompression::Piz => C::PIZ,
+        }
+    }
 }
 
 static TMP_COUNTER: AtomicUsize = AtomicUsize::new(0);
@@ -136,17 +170,12 @@ pub fn write_radiance(path: &Path, img: &Image, opts: &WriteOptions) -> Result<(
     })
 }
 
-/// The EXR compression: ZIP over 16 scan lines. Measured on a 2000x1500 RGB half image on
-/// this 2-core machine, ZIP16 was the best trade-off between write time and size (see the
-/// io module's tests / report); PIZ is similar in size but slower to write here.
-const EXR_COMPRESSION: exr::compression::Compression = exr::compression::Compression::ZIP16;
-
 fn exr_text(s: &str) -> exr::meta::attribute::Text {
     exr::meta::attribute::Text::from_slice_unchecked(s.as_bytes())
 }
 
 fn write_exr(tmp: &Path, img: &Image, opts: &WriteOptions) -> Result<()> {
-    write_exr_with(tmp, img, opts, EXR_COMPRESSION)
+    write_exr_with(tmp, img, opts, opts.compression.to_exr())
 }
 
 /// EXR writer with a chosen compression (public for benchmarks).
