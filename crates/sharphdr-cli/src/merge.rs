@@ -245,6 +245,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         &io::WriteOptions {
             float32: a.float,
             attributes,
+            ..Default::default()
         },
     )?;
     let write_ms = t0.elapsed().as_secs_f64() * 1e3;
