@@ -186,7 +186,7 @@ pub fn find_nonfinite(img: &Image) -> Option<NonFinite> {
             } else {
                 continue;
             }
-            if first.map_or(true, |f| i < f) {
+            if !matches!(first, Some(f) if f <= i) {
                 first = Some(i);
                 first_c = c;
             }
@@ -394,7 +394,7 @@ pub fn bilateral_grid(v: &Plane<f32>, sigma_s: f32, sigma_r: f32) -> Plane<f32> 
             vmax = vmax.max(x);
         }
     }
-    if !(vmin <= vmax) || w == 0 || h == 0 {
+    if vmin > vmax || w == 0 || h == 0 {
         return v.clone();
     }
     let ss = sigma_s.max(1e-3);
