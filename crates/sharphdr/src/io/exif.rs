@@ -34,7 +34,14 @@ pub struct ExifRecord {
 /// unreadable (the caller decides whether that matters: it does not when `--times` is given).
 pub fn parse_exif(bytes: &[u8]) -> std::result::Result<Option<ExifRecord>, String> {
     let mut cursor = std::io::Cursor::new(bytes);
-    let exif = match exif::Reader::new().read_from_container(&mut cursor) {
+    // Tolerate minor structural errors (e.g. a dangling next-IFD offset, as piexif writes):
+    // keep every field that could be read.
+    let mut reader = exif::Reader::new();
+    reader.continue_on_error(true);
+    let exif = match reader
+        .read_from_container(&mut cursor)
+        .or_else(|e| e.distill_partial_result(|_errors| {}))
+    {
         Ok(e) => e,
         Err(exif::Error::NotFound(_)) => return Ok(None),
         Err(e) => return Err(format!("unreadable EXIF ({e})")),
