@@ -71,7 +71,7 @@ const REFINE_SIGMA_COARSE: f64 = 1.0;
 /// Coarse to fine: at the coarsest level of a box pyramid, a full search over integer shifts
 /// within `max_shift_px` and rotations within `max_rotation_deg` (angle step about one pixel of
 /// arc at the image corner) of the XOR cost of median-threshold bitmaps with exclusion bitmaps;
-/// at each finer level a search of +-1 pixel and +-1 angle step around the doubled estimate.
+/// at each finer level a search of +-1 pixel and +-2 angle steps around the doubled estimate.
 /// Then, when `subpixel`, Gauss-Newton refinement of `(dx, dy, theta)` on histogram-matched,
 /// smoothed planes with clipped pixels masked. Errors: planes of different sizes, a side
 /// below [`MIN_SIDE`], parameters out of range.
@@ -135,10 +135,11 @@ pub fn estimate(
     let mov_pyr = mtb::pyramid(&moving, levels);
 
     // ---- bitmap search, coarse to fine ----
+    let quantile = mtb::pair_quantile(&reference, &moving);
     let mut t = Transform::default();
     for l in (mtb_end..=levels).rev() {
         let (rp, mp) = (&ref_pyr[l], &mov_pyr[l]);
-        let rm = mtb::Mtb::new(rp);
+        let rm = mtb::Mtb::with_quantile(rp, quantile);
         let radius = 0.5 * ((rp.width().pow(2) + rp.height().pow(2)) as f64).sqrt();
         let step = (1.0 / radius.max(1.0)).to_degrees();
         let scale = (1u64 << l) as f64;
@@ -154,7 +155,7 @@ pub fn estimate(
                 .collect();
             (angles, shifts)
         } else {
-            let angles = (-1..=1)
+            let angles = (-2..=2)
                 .map(|k| {
                     (t.theta_deg + k as f64 * step)
                         .clamp(-params.max_rotation_deg, params.max_rotation_deg)
@@ -172,7 +173,7 @@ pub fn estimate(
             .par_iter()
             .map(|&th| {
                 let rot = rigid::rotate_nearest_nan(mp, th);
-                let mm = mtb::Mtb::new(&rot);
+                let mm = mtb::Mtb::with_quantile(&rot, quantile);
                 let (s, c) = th.to_radians().sin_cos();
                 // s' = A^T d
                 let bx = (c * centre_d.0 - s * centre_d.1).round() as i64;
@@ -215,7 +216,7 @@ pub fn estimate(
     let lut = refine::histogram_lut(&ref_pyr[refine_end], &mov_pyr[refine_end]);
     let usable = |p: &Plane<f32>| {
         p.map(|v| {
-            if v > mtb::CLIP_LOW && v < mtb::CLIP_HIGH {
+            if v > refine::CLIP_LOW && v < refine::CLIP_HIGH {
                 1.0f32
             } else {
                 0.0
@@ -239,7 +240,9 @@ pub fn estimate(
             (w, h),
             sigma,
         );
-        if let Some(r) = level.refine(t, 30) {
+        // a quarter of the pixels suffice on large levels (accuracy is limited by the blur)
+        let stride = if ref_pyr[l].len() > 250_000 { 2 } else { 1 };
+        if let Some(r) = level.refine(t, 15, stride) {
             t = r;
         }
     }

@@ -11,10 +11,11 @@ use crate::image::Plane;
 /// Pixels within this many codes of the median are excluded (Ward's exclusion bitmap; his
 /// default is 4).
 pub const EXCLUSION_CODES: f32 = 4.0;
-/// Values at or below this code count as clipped (black) and are excluded.
-pub const CLIP_LOW: f32 = 3.0;
-/// Values at or above this code count as clipped (white) and are excluded.
-pub const CLIP_HIGH: f32 = 252.0;
+/// Values at or below this code count as clipped (black) and are excluded from the bitmaps
+/// (level values are box averages: only pixels black throughout).
+pub const CLIP_LOW: f32 = 1.0;
+/// Values at or above this code count as clipped (white) and are excluded from the bitmaps.
+pub const CLIP_HIGH: f32 = 254.0;
 
 /// Halves a plane by 2x2 box averaging (odd last row/column dropped). Level pixel `i` covers
 /// pixels `2i` and `2i + 1`. NaN (outside) propagates.
@@ -38,29 +39,56 @@ pub fn pyramid(p: &Plane<f32>, levels: usize) -> Vec<Plane<f32>> {
     v
 }
 
-/// Median of the finite values of `p` that are not clipped, on a 1024-bin histogram of
-/// `[0, 256)`; 127.5 when there is no such value.
+/// Median of the finite values of `p` (see [`percentile`]).
 pub fn median(p: &Plane<f32>) -> f32 {
+    percentile(p, 0.5)
+}
+
+/// The `q`-quantile (`q` in `[0, 1]`) of the finite values of `p`, clipped ones included, on a
+/// 1024-bin histogram of `[0, 256)`; 127.5 when there is no finite value.
+pub fn percentile(p: &Plane<f32>, q: f64) -> f32 {
     let mut hist = [0u64; 1024];
     let mut n = 0u64;
     for &v in p.data() {
-        if v.is_finite() && v > CLIP_LOW && v < CLIP_HIGH {
-            hist[((v * 4.0) as usize).min(1023)] += 1;
+        if v.is_finite() {
+            hist[((v.max(0.0) * 4.0) as usize).min(1023)] += 1;
             n += 1;
         }
     }
     if n == 0 {
         return 127.5;
     }
-    let half = n.div_ceil(2);
+    let target = ((q.clamp(0.0, 1.0) * n as f64).ceil() as u64).max(1);
     let mut acc = 0u64;
     for (i, &c) in hist.iter().enumerate() {
         acc += c;
-        if acc >= half {
+        if acc >= target {
             return (i as f32 + 0.5) / 4.0;
         }
     }
     127.5
+}
+
+/// The rank at which to threshold both frames of a pair: Ward's median, moved to the middle of
+/// the ranks that are unclipped in both frames when one of them is clipped at more than its
+/// lower or upper half (a short exposure that is mostly black has a median of 0, and its
+/// median bitmap is noise). The same rank in both frames picks the same scene radiance.
+pub fn pair_quantile(reference: &Plane<f32>, moving: &Plane<f32>) -> f64 {
+    let frac = |p: &Plane<f32>, f: &dyn Fn(f32) -> bool| {
+        p.data().iter().filter(|&&v| f(v)).count() as f64 / p.len().max(1) as f64
+    };
+    let lo = frac(reference, &|v| v <= 2.0).max(frac(moving, &|v| v <= 2.0));
+    let hi = 1.0 - frac(reference, &|v| v >= 253.0).max(frac(moving, &|v| v >= 253.0));
+    if hi <= lo {
+        return 0.5;
+    }
+    // keep the median where it is inside the common unclipped range with some room
+    let room = 0.1 * (hi - lo);
+    if 0.5 > lo + room && 0.5 < hi - room {
+        0.5
+    } else {
+        0.5 * (lo + hi)
+    }
 }
 
 /// Threshold and validity bitmaps of one plane, packed in `u64` words per row.
@@ -79,11 +107,16 @@ pub struct Mtb {
 }
 
 impl Mtb {
-    /// Bitmaps of `p`; NaN values mark pixels outside the frame (never valid).
+    /// Median bitmaps of `p`; NaN values mark pixels outside the frame (never valid).
     pub fn new(p: &Plane<f32>) -> Mtb {
+        Mtb::with_quantile(p, 0.5)
+    }
+
+    /// Bitmaps of `p` thresholded at its `q`-quantile (see [`pair_quantile`]).
+    pub fn with_quantile(p: &Plane<f32>, q: f64) -> Mtb {
         let (w, h) = (p.width(), p.height());
         let wpr = w.div_ceil(64).max(1);
-        let med = median(p);
+        let med = percentile(p, q);
         let mut thr = vec![0u64; wpr * h];
         let mut valid = vec![0u64; wpr * h];
         for y in 0..h {

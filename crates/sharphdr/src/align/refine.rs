@@ -14,6 +14,13 @@ use rayon::prelude::*;
 
 /// Rows per reduction chunk (fixed for determinism).
 const CHUNK_ROWS: usize = 16;
+/// Residuals (in codes of the reference) beyond this get Huber weights.
+const HUBER_CODES: f64 = 6.0;
+/// Codes at or below this count as clipped (black) in the refinement (JPEG ringing and noise
+/// spread a clipped region by a few codes).
+pub const CLIP_LOW: f32 = 3.0;
+/// Codes at or above this count as clipped (white) in the refinement.
+pub const CLIP_HIGH: f32 = 252.0;
 
 /// A 256-entry lookup table mapping codes of `moving` onto the code scale of `reference` by
 /// histogram (CDF) matching. Values are linearly interpolated between integer codes.
@@ -207,7 +214,10 @@ impl Level {
 
     /// Gauss-Newton iterations from `t` (full-resolution units). Returns the refined motion, or
     /// `None` when too few pixels are usable or the system is singular.
-    pub fn refine(&self, t: Transform, max_iter: usize) -> Option<Transform> {
+    ///
+    /// Every `stride`-th row and column of the reference takes part (1: all).
+    pub fn refine(&self, t: Transform, max_iter: usize, stride: usize) -> Option<Transform> {
+        let stride = stride.max(1);
         let (w, h) = (self.reference.width(), self.reference.height());
         if w < 8 || h < 8 {
             return None;
@@ -223,12 +233,12 @@ impl Level {
                 .into_par_iter()
                 .map(|ci| {
                     let mut acc = [0f64; 10];
-                    for y in ci * CHUNK_ROWS..((ci + 1) * CHUNK_ROWS).min(h) {
+                    for y in (ci * CHUNK_ROWS..((ci + 1) * CHUNK_ROWS).min(h)).step_by(stride) {
                         let yf = y as f64;
                         if yf < lo_y || yf > hi_y {
                             continue;
                         }
-                        for x in 0..w {
+                        for x in (0..w).step_by(stride) {
                             let xf = x as f64;
                             if xf < lo_x || xf > hi_x || self.ref_valid.get(x, y) < 0.999 {
                                 continue;
@@ -248,6 +258,15 @@ impl Level {
                             let gy = sample(&self.mgy, sx, sy) as f64;
                             // d/dtheta of A (p - c): [[-s, c], [-c, -s]] (p - c), per degree
                             let jt = deg * (gx * (-s * qx + c * qy) + gy * (-c * qx - s * qy));
+                            // Huber weight: residuals beyond HUBER_CODES (occlusions, clipping
+                            // edges, mismatched blur at strong edges) count linearly
+                            let wgt = if r.abs() <= HUBER_CODES {
+                                1.0
+                            } else {
+                                HUBER_CODES / r.abs()
+                            };
+                            let (gx, gy, jt) = (gx * wgt.sqrt(), gy * wgt.sqrt(), jt * wgt.sqrt());
+                            let r = r * wgt.sqrt();
                             acc[0] += gx * gx;
                             acc[1] += gx * gy;
                             acc[2] += gx * jt;
@@ -282,7 +301,7 @@ impl Level {
             if !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite()) {
                 return None;
             }
-            if d[0].abs() < 1e-3 && d[1].abs() < 1e-3 && d[2].abs() < 1e-4 {
+            if d[0].abs() < 5e-3 && d[1].abs() < 5e-3 && d[2].abs() < 5e-4 {
                 break;
             }
         }
