@@ -461,7 +461,7 @@ fn bracket_level_errors() {
     assert!(e.to_string().contains("1 value(s) but 2 image(s)"));
 
     // one frame only
-    let m = err_text(io::load_bracket(&[a.clone()], Some(&t[..1])));
+    let m = err_text(io::load_bracket(std::slice::from_ref(&a), Some(&t[..1])));
     assert!(m.contains("at least 2 frames"), "{m}");
 
     // a non-positive given time
@@ -531,12 +531,10 @@ fn exr_round_trips_half_and_float_with_attributes() {
     let ex = attrs
         .other
         .iter()
-        .find(|(k, _)| k.to_string() == "exposures")
+        .find(|(k, _)| *k == "exposures")
         .unwrap()
         .1;
-    assert!(
-        matches!(ex, exr::meta::attribute::AttributeValue::Text(t) if t.to_string() == "1/8 1 8")
-    );
+    assert!(matches!(ex, exr::meta::attribute::AttributeValue::Text(t) if t == "1/8 1 8"));
     assert!(matches!(
         meta.headers[0].channels.list[0].sample_type,
         exr::meta::attribute::SampleType::F16

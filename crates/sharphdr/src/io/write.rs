@@ -452,7 +452,7 @@ mod tests {
         while out.len() < n {
             let c = d[0] as usize;
             if c > 128 {
-                out.extend(std::iter::repeat(d[1]).take(c - 128));
+                out.extend_from_slice(&vec![d[1]; c - 128]);
                 d = &d[2..];
             } else {
                 out.extend_from_slice(&d[1..1 + c]);
@@ -466,7 +466,7 @@ mod tests {
     #[test]
     fn rle_round_trips() {
         let mut data: Vec<u8> = (0..300u32).map(|i| (i * 7 % 13) as u8).collect();
-        data.extend(std::iter::repeat(5).take(400));
+        data.extend_from_slice(&[5; 400]);
         data.extend([1, 1, 2, 2, 2, 3, 3, 3, 3, 9]);
         for n in [1, 2, 3, 4, 5, 127, 128, 129, data.len()] {
             let mut out = Vec::new();
