@@ -2,8 +2,10 @@
 //! codes). Exit codes: 0 success, 1 failure, 2 usage error.
 
 mod merge;
+pub mod progress;
 mod score;
 mod simulate;
+mod tonemap;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -27,6 +29,8 @@ enum Command {
     Simulate(simulate::Args),
     /// Score an HDR result against ground truth (PSNR-mu, SSIM-mu, log2 RMSE).
     Score(score::Args),
+    /// Tone-map an HDR image (.exr, .hdr, .pfm) to a display image (.png, .jpg, .tif).
+    Tonemap(tonemap::Args),
 }
 
 /// An error that carries its exit code.
@@ -73,6 +77,7 @@ fn main() -> ExitCode {
         Command::Merge(a) => merge::run(a),
         Command::Simulate(a) => simulate::run(a),
         Command::Score(a) => score::run(a),
+        Command::Tonemap(a) => tonemap::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

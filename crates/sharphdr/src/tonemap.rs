@@ -199,18 +199,21 @@ pub fn find_nonfinite(img: &Image) -> Option<NonFinite> {
     })
 }
 
-/// Replaces every NaN and infinite value with 0 (black); returns how many were replaced.
+/// Paints black (0 in every channel) each pixel that has a NaN or infinite value in any
+/// channel (its colour means nothing then); returns how many pixels were painted.
 pub fn clean_nonfinite(img: &mut Image) -> usize {
-    let mut n = 0;
+    let n = img.width() * img.height();
+    let bad: Vec<bool> = (0..n)
+        .map(|i| img.channels.iter().any(|p| !p.data()[i].is_finite()))
+        .collect();
     for p in &mut img.channels {
-        for v in p.data_mut() {
-            if !v.is_finite() {
+        for (v, &b) in p.data_mut().iter_mut().zip(&bad) {
+            if b {
                 *v = 0.0;
-                n += 1;
             }
         }
     }
-    n
+    bad.iter().filter(|&&b| b).count()
 }
 
 /// Encodes a display-referred linear image as interleaved 8-bit RGB (grey is replicated).
@@ -638,6 +641,8 @@ mod tests {
         let nf = find_nonfinite(&img).unwrap();
         assert_eq!((nf.nan, nf.infinite, nf.first), (1, 1, (0, 1, 1)));
         assert_eq!(clean_nonfinite(&mut img), 2);
+        assert_eq!(img.channels[0].get(0, 1), 0.0, "the whole pixel is painted");
+        assert_eq!(img.channels[0].get(1, 1), 1.0);
         assert!(find_nonfinite(&img).is_none());
     }
 

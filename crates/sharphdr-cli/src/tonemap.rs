@@ -1,0 +1,307 @@
+//! `sharphdr tonemap`: an HDR image (.exr, .hdr, .pfm) to a display image (.png, .jpg, .tif).
+//!
+//! Non-finite pixels (NaN, +-Inf) are an error by default (exit 1, the message names how many
+//! and where the first one is): they mean the file is damaged or came from a broken tool, and
+//! silently painting them black would hide that. `--nonfinite clean` replaces them with black
+//! and prints a warning instead.
+use crate::progress::Reporter;
+use crate::{usage, Failure};
+use sharphdr::tonemap::{self, Encoding, LocalParams, Operator, ReinhardParams};
+use std::path::{Path, PathBuf};
+
+/// Which operator `--operator` picks.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OperatorKind {
+    /// Durand & Dorsey (2002) bilateral base/detail split: keeps detail in high-contrast
+    /// scenes (the default).
+    Local,
+    /// Reinhard et al. (2002) global curve with a white point.
+    Reinhard,
+}
+
+/// What to do with NaN and infinite pixels.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum NonFinitePolicy {
+    /// Fail (exit 1) naming how many there are and where the first one is (the default).
+    Error,
+    /// Replace them with black and print a warning.
+    Clean,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct Args {
+    /// The HDR image: .exr, .hdr or .pfm.
+    pub input: PathBuf,
+    /// The display image: .png (8 or 16 bit), .jpg (8 bit) or .tif/.tiff (16 bit by default).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Tone-mapping operator.
+    #[arg(long, value_enum, default_value_t = OperatorKind::Local)]
+    pub operator: OperatorKind,
+    /// Exposure compensation in stops (EV), applied by either operator. Default 0; any value.
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub exposure: f64,
+    /// Display gamma: encode as v^(1/GAMMA) instead of sRGB. Range (0, 10]; 1 is linear.
+    /// Default: the sRGB curve.
+    #[arg(long)]
+    pub gamma: Option<f64>,
+    /// Bits per channel of the output: 8 or 16. Default 16 for TIFF, 8 otherwise; JPEG is 8
+    /// only.
+    #[arg(long)]
+    pub bits: Option<u8>,
+    /// JPEG quality, 1 to 100. Default 92.
+    #[arg(long, default_value_t = 92)]
+    pub quality: u8,
+    /// What to do with NaN and infinite pixels.
+    #[arg(long, value_enum, default_value_t = NonFinitePolicy::Error)]
+    pub nonfinite: NonFinitePolicy,
+    /// Reinhard: display value of the log-average luminance. Range (0, 1]; default 0.18.
+    #[arg(long, default_value_t = 0.18)]
+    pub key: f64,
+    /// Reinhard: percentile of luminance that maps to white. Range (0, 100]; default 99.5.
+    #[arg(long = "white-percentile", default_value_t = 99.5)]
+    pub white_percentile: f64,
+    /// Local: contrast left to the base layer, in stops. Range (0, 20]; default 5.
+    #[arg(long, default_value_t = 5.0)]
+    pub contrast: f64,
+    /// Local: gain on the detail layer. Range [0, 4]; default 1.2.
+    #[arg(long, default_value_t = 1.2)]
+    pub detail: f64,
+    /// Local: colour saturation exponent. Range [0, 2]; default 1.
+    #[arg(long, default_value_t = 1.0)]
+    pub saturation: f64,
+    /// Local: spatial sigma of the bilateral filter, as a fraction of the larger image side.
+    /// Range (0, 0.5]; default 0.02.
+    #[arg(long = "sigma-spatial", default_value_t = 0.02)]
+    pub sigma_spatial: f64,
+    /// Local: range sigma of the bilateral filter, in log10 luminance. Range (0, 5]; default
+    /// 0.4.
+    #[arg(long = "sigma-range", default_value_t = 0.4)]
+    pub sigma_range: f64,
+    /// No progress bars and no warnings on stderr.
+    #[arg(short, long)]
+    pub quiet: bool,
+    /// Print a per-stage timing table at the end (stderr).
+    #[arg(long)]
+    pub timings: bool,
+}
+
+/// Output formats of `tonemap`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LdrFormat {
+    Png,
+    Jpeg,
+    Tiff,
+}
+
+/// The format for an output path by its extension.
+pub fn ldr_format(path: &Path) -> Option<LdrFormat> {
+    let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+    match ext.as_str() {
+        "png" => Some(LdrFormat::Png),
+        "jpg" | "jpeg" => Some(LdrFormat::Jpeg),
+        "tif" | "tiff" => Some(LdrFormat::Tiff),
+        _ => None,
+    }
+}
+
+fn in_range(name: &str, v: f64, lo: f64, hi: f64, lo_open: bool) -> Result<(), Failure> {
+    let ok = v.is_finite() && (if lo_open { v > lo } else { v >= lo }) && v <= hi;
+    if ok {
+        Ok(())
+    } else {
+        Err(usage(format!(
+            "--{name} {v}: expected a value in {}{lo}, {hi}]",
+            if lo_open { "(" } else { "[" }
+        )))
+    }
+}
+
+impl Args {
+    /// The operator these arguments describe (validated).
+    pub fn operator(&self) -> Result<Operator, Failure> {
+        in_range("exposure", self.exposure, -64.0, 64.0, false)?;
+        Ok(match self.operator {
+            OperatorKind::Reinhard => {
+                in_range("key", self.key, 0.0, 1.0, true)?;
+                in_range("white-percentile", self.white_percentile, 0.0, 100.0, true)?;
+                Operator::Reinhard(ReinhardParams {
+                    key: self.key,
+                    white_percentile: self.white_percentile,
+                    exposure_stops: self.exposure,
+                })
+            }
+            OperatorKind::Local => {
+                in_range("contrast", self.contrast, 0.0, 20.0, true)?;
+                in_range("detail", self.detail, 0.0, 4.0, false)?;
+                in_range("saturation", self.saturation, 0.0, 2.0, false)?;
+                in_range("sigma-spatial", self.sigma_spatial, 0.0, 0.5, true)?;
+                in_range("sigma-range", self.sigma_range, 0.0, 5.0, true)?;
+                Operator::Local(LocalParams {
+                    base_contrast_stops: self.contrast,
+                    detail: self.detail,
+                    saturation: self.saturation,
+                    sigma_spatial: self.sigma_spatial,
+                    sigma_range: self.sigma_range,
+                    exposure_stops: self.exposure,
+                    ..LocalParams::default()
+                })
+            }
+        })
+    }
+}
+
+/// Writes `path` through a temporary file in the same folder renamed over it, so that a
+/// failure leaves nothing behind.
+pub fn write_atomic(
+    path: &Path,
+    f: impl FnOnce(&Path) -> Result<(), sharphdr::Error>,
+) -> Result<(), sharphdr::Error> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    // keep the extension last: encoders pick the format from it
+    let tmp = dir.join(format!(".{}.tmp{}.{name}", std::process::id(), unique()));
+    match f(&tmp)
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| sharphdr::Error::io(path, e)))
+    {
+        Ok(()) => Ok(()),
+        Err(e) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(e)
+        }
+    }
+}
+
+fn unique() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static N: AtomicU64 = AtomicU64::new(0);
+    N.fetch_add(1, Ordering::Relaxed)
+}
+
+/// Encodes a display-referred linear image and writes it (atomically) as PNG, JPEG or TIFF
+/// with `bits` (8 or 16) per channel.
+pub fn write_display(
+    path: &Path,
+    display: &sharphdr::Image,
+    enc: Encoding,
+    bits: u8,
+    jpeg_quality: u8,
+) -> Result<(), sharphdr::Error> {
+    let fmt = ldr_format(path).ok_or_else(|| {
+        sharphdr::Error::InvalidParameter(format!(
+            "{}: expected a .png, .jpg or .tif output",
+            path.display()
+        ))
+    })?;
+    let (w, h) = (display.width() as u32, display.height() as u32);
+    let enc_err =
+        |e: image::ImageError| sharphdr::Error::input(path, format!("cannot encode: {e}"));
+    write_atomic(path, |tmp| {
+        if bits == 16 {
+            let data = tonemap::encode_u16(display, enc);
+            let buf = image::ImageBuffer::<image::Rgb<u16>, _>::from_raw(w, h, data)
+                .expect("buffer size");
+            let f = if fmt == LdrFormat::Tiff {
+                image::ImageFormat::Tiff
+            } else {
+                image::ImageFormat::Png
+            };
+            buf.save_with_format(tmp, f).map_err(enc_err)
+        } else {
+            let data = tonemap::encode_u8(display, enc);
+            let buf =
+                image::ImageBuffer::<image::Rgb<u8>, _>::from_raw(w, h, data).expect("buffer size");
+            match fmt {
+                LdrFormat::Jpeg => {
+                    let file =
+                        std::fs::File::create(tmp).map_err(|e| sharphdr::Error::io(tmp, e))?;
+                    let mut wtr = std::io::BufWriter::new(file);
+                    let mut e =
+                        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut wtr, jpeg_quality);
+                    e.encode_image(&buf).map_err(enc_err)?;
+                    use std::io::Write;
+                    wtr.flush().map_err(|e| sharphdr::Error::io(tmp, e))
+                }
+                LdrFormat::Png => buf
+                    .save_with_format(tmp, image::ImageFormat::Png)
+                    .map_err(enc_err),
+                LdrFormat::Tiff => buf
+                    .save_with_format(tmp, image::ImageFormat::Tiff)
+                    .map_err(enc_err),
+            }
+        }
+    })
+}
+
+pub fn run(a: Args) -> Result<(), Failure> {
+    let fmt = ldr_format(&a.output).ok_or_else(|| {
+        usage(format!(
+            "{}: cannot write a display image with this extension; expected .png, .jpg or .tif",
+            a.output.display()
+        ))
+    })?;
+    if let Some(d) = a.output.parent().filter(|d| !d.as_os_str().is_empty()) {
+        if !d.is_dir() {
+            return Err(usage(format!(
+                "{}: the folder {} does not exist",
+                a.output.display(),
+                d.display()
+            )));
+        }
+    }
+    let bits = a
+        .bits
+        .unwrap_or(if fmt == LdrFormat::Tiff { 16 } else { 8 });
+    if bits != 8 && bits != 16 {
+        return Err(usage(format!("--bits {bits}: expected 8 or 16")));
+    }
+    if bits == 16 && fmt == LdrFormat::Jpeg {
+        return Err(usage(
+            "--bits 16: JPEG holds 8 bits only; write .png or .tif",
+        ));
+    }
+    if !(1..=100).contains(&a.quality) {
+        return Err(usage(format!("--quality {}: expected 1 to 100", a.quality)));
+    }
+    let enc = match a.gamma {
+        Some(g) => {
+            in_range("gamma", g, 0.0, 10.0, true)?;
+            Encoding::Gamma(g)
+        }
+        None => Encoding::Srgb,
+    };
+    let op = a.operator()?;
+    let mut rep = Reporter::new(a.quiet);
+    let mut img = rep.time("read", || sharphdr::io::read_radiance(&a.input))?;
+    if let Some(nf) = tonemap::find_nonfinite(&img) {
+        match a.nonfinite {
+            NonFinitePolicy::Error => {
+                return Err(sharphdr::Error::input(
+                    &a.input,
+                    format!(
+                    "{nf}; expected finite radiance (pass --nonfinite clean to paint them black)"
+                ),
+                )
+                .into())
+            }
+            NonFinitePolicy::Clean => {
+                tonemap::clean_nonfinite(&mut img);
+                rep.warn(format!("{}: {nf}; painted black", a.input.display()));
+            }
+        }
+    }
+    let display = rep.time("tonemap", || op.apply(&img));
+    rep.time("write", || {
+        write_display(&a.output, &display, enc, bits, a.quality)
+    })?;
+    if a.timings {
+        eprint!("{}", rep.timings_table());
+    }
+    Ok(())
+}
