@@ -892,3 +892,23 @@ fn timing_big_decode_and_exr_write() {
         );
     }
 }
+
+/// Writes sample files for a manual cross-check with Python (OpenEXR, OpenCV): run with
+/// `SHARPHDR_XCHECK_DIR=/tmp/x cargo test -p sharphdr --test io -- --ignored xcheck`.
+#[test]
+#[ignore]
+fn xcheck_write_samples() {
+    let Ok(d) = std::env::var("SHARPHDR_XCHECK_DIR") else {
+        return;
+    };
+    let d = PathBuf::from(d);
+    let img = hdr_image(40, 30);
+    let f32o = WriteOptions {
+        float32: true,
+        ..Default::default()
+    };
+    io::write_radiance(&d.join("half.exr"), &img, &WriteOptions::default()).unwrap();
+    io::write_radiance(&d.join("float.exr"), &img, &f32o).unwrap();
+    io::write_radiance(&d.join("a.hdr"), &img, &WriteOptions::default()).unwrap();
+    io::write_radiance(&d.join("a.pfm"), &img, &WriteOptions::default()).unwrap();
+}
