@@ -128,8 +128,10 @@ pub fn estimate(
     while (w >> refine_end) * (h >> refine_end) > REFINE_MAX_PIXELS && refine_end < levels {
         refine_end += 1;
     }
-    let refine_start = (refine_end + 2).min(levels);
-    let mtb_end = if params.subpixel { refine_start } else { 0 };
+    // the bitmaps go down to the refinement's finest level, the refinement then starts one level
+    // above it (a start within a pixel or two of the optimum)
+    let refine_start = (refine_end + 1).min(levels);
+    let mtb_end = if params.subpixel { refine_end } else { 0 };
 
     let ref_pyr = mtb::pyramid(&reference, levels);
     let mov_pyr = mtb::pyramid(&moving, levels);
@@ -213,7 +215,28 @@ pub fn estimate(
     }
 
     // ---- Gauss-Newton refinement, coarse to fine ----
-    let lut = refine::histogram_lut(&ref_pyr[refine_end], &mov_pyr[refine_end]);
+    // histograms over the overlap only (at the bitmap estimate): a large motion brings new
+    // content into the frame, and matching the whole frames would bias the table
+    let lut = {
+        let s = (1u64 << refine_end) as f64;
+        let tl = Transform {
+            dx: t.dx / s,
+            dy: t.dy / s,
+            theta_deg: t.theta_deg,
+        };
+        let warped = rigid::warp_plane_nan(&mov_pyr[refine_end], &tl);
+        let rp = &ref_pyr[refine_end];
+        let ref_overlap = Plane::from_vec(
+            rp.width(),
+            rp.height(),
+            rp.data()
+                .iter()
+                .zip(warped.data())
+                .map(|(&r, &m)| if m.is_finite() { r } else { f32::NAN })
+                .collect(),
+        );
+        refine::histogram_lut(&ref_overlap, &warped)
+    };
     let usable = |p: &Plane<f32>| {
         p.map(|v| {
             if v > refine::CLIP_LOW && v < refine::CLIP_HIGH {
