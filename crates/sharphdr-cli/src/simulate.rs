@@ -215,6 +215,7 @@ fn render(args: Args) -> Result<(), Failure> {
         Vec::new()
     };
     let gt = io::read_radiance(&args.gt)?;
+    let read = start.elapsed();
     let params = SimParams {
         frames: args.frames,
         stops: args.stops,
@@ -263,13 +264,14 @@ fn render(args: Args) -> Result<(), Failure> {
         std::fs::write(tmp, &json).map_err(|e| sharphdr::Error::io(tmp, e))
     })?;
     println!(
-        "wrote {} frames {}x{} ({}) to {} (render {:.2} s, total {:.2} s)",
+        "wrote {} frames {}x{} ({}) to {} (read {:.2} s, render {:.2} s, total {:.2} s)",
         sim.frames.len(),
         sim.width,
         sim.height,
         times.join(","),
         out.display(),
-        rendered.as_secs_f64(),
+        read.as_secs_f64(),
+        (rendered - read).as_secs_f64(),
         start.elapsed().as_secs_f64()
     );
     Ok(())

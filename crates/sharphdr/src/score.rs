@@ -375,7 +375,7 @@ pub fn score(result: &Image, gt: &Image, params: &ScoreParams) -> Result<Scores>
     let mut best: Option<(f64, i64, i64, f64)> = None;
     for (&(dx, dy), fit) in shifts.iter().zip(&fits) {
         if let Some((err, sc)) = *fit {
-            if best.map_or(true, |b| err < b.0) {
+            if best.is_none() || best.is_some_and(|b| err < b.0) {
                 best = Some((err, dx, dy, sc));
             }
         }

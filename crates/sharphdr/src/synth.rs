@@ -571,6 +571,7 @@ fn warp_plane(src: &[f64], w: usize, h: usize, tr: &Transform) -> Vec<f64> {
 }
 
 /// The smallest size >= n whose prime factors are 2, 3 and 5.
+#[allow(clippy::manual_is_multiple_of)] // is_multiple_of needs Rust 1.87; the MSRV is 1.80
 fn smooth_size(n: usize) -> usize {
     let mut m = n.max(1);
     loop {
@@ -699,7 +700,7 @@ fn convolve_planes(planes: &[Vec<f64>], w: usize, h: usize, k: &Plane<f64>) -> V
                 let mut row: Vec<Complex<f64>> = (0..nc).map(|u| spec[u * ph + py]).collect();
                 // the inverse real FFT needs exactly real DC (and Nyquist for even sizes)
                 row[0].im = 0.0;
-                if pw % 2 == 0 {
+                if pw & 1 == 0 {
                     row[nc - 1].im = 0.0;
                 }
                 let mut res = vec![0.0; pw];
@@ -881,7 +882,10 @@ impl Truth {
                 "truth.json needs frames and curve_samples (at least 2)",
             ));
         }
-        if t.frames.iter().any(|f| !(f.time > 0.0)) {
+        if t.frames
+            .iter()
+            .any(|f| !f.time.is_finite() || f.time <= 0.0)
+        {
             return Err(Error::input(path, "every frame's time must be positive"));
         }
         Ok(t)
@@ -968,8 +972,7 @@ pub fn simulate(gt: &Image, params: &SimParams) -> Result<Simulation> {
             params.stops
         )));
     }
-    if !(params.max_shift_px >= 0.0 && params.max_shift_px <= 1e4)
-        || !(params.max_theta_deg >= 0.0 && params.max_theta_deg <= 180.0)
+    if !(0.0..=1e4).contains(&params.max_shift_px) || !(0.0..=180.0).contains(&params.max_theta_deg)
     {
         return Err(Error::InvalidParameter(format!(
             "motion = {},{}; expected 0 <= shift <= 10000 px and 0 <= theta <= 180 degrees",
@@ -1289,7 +1292,7 @@ mod tests {
         let (w, h) = (23, 17);
         let src: Vec<f64> = (0..w * h).map(|i| ((i * 37) % 11) as f64).collect();
         let k = Plane::from_fn(4, 5, |x, y| (1 + x + 2 * y) as f64);
-        let got = &convolve_planes(&[src.clone()], w, h, &k)[0];
+        let got = &convolve_planes(std::slice::from_ref(&src), w, h, &k)[0];
         let (ox, oy) = (1i64, 2i64);
         for y in 0..h {
             for x in 0..w {

@@ -509,19 +509,19 @@ fn score_agrees_with_score_py() {
         let s = score::score(&res, &gt, &params).unwrap();
         let f = |k: &str| p[k].as_f64().unwrap();
         eprintln!(
-            "rust psnr_mu {:.6} ssim_mu {:.6} log2_rmse {:.6} | python {:.6} {:.6} {:.6}",
+            "rust psnr_mu {:.6} ssim_mu {:.6} log2_rmse {:.6}; |rust - python| {:.1e} {:.1e} {:.1e}",
             s.psnr_mu,
             s.ssim_mu,
             s.log2_rmse,
-            f("psnr_mu"),
-            f("ssim_mu"),
-            f("log2_rmse")
+            (s.psnr_mu - f("psnr_mu")).abs(),
+            (s.ssim_mu - f("ssim_mu")).abs(),
+            (s.log2_rmse - f("log2_rmse")).abs()
         );
-        // the brief's tolerances; the same float64 arithmetic in a different order differs
-        // by far less
-        assert!((s.psnr_mu - f("psnr_mu")).abs() < 0.01, "psnr");
-        assert!((s.ssim_mu - f("ssim_mu")).abs() < 1e-3, "ssim");
-        assert!((s.log2_rmse - f("log2_rmse")).abs() < 1e-3, "log2");
+        // the brief asks for 0.01 dB / 1e-3 / 1e-3; both sides compute the same float64
+        // arithmetic in a different order (measured differences ~1e-14), so assert 1e-9
+        assert!((s.psnr_mu - f("psnr_mu")).abs() < 1e-9, "psnr");
+        assert!((s.ssim_mu - f("ssim_mu")).abs() < 1e-9, "ssim");
+        assert!((s.log2_rmse - f("log2_rmse")).abs() < 1e-9, "log2");
         assert!((s.scale_log2 - f("scale_log2")).abs() < 1e-6, "scale");
         assert!((s.detail_ratio - f("detail_ratio")).abs() < 1e-6, "detail");
         assert!(
