@@ -254,10 +254,12 @@ fn bad_input_table() {
     std::fs::write(&corrupt_png, &corrupt).unwrap();
     let tiny = dir.join("tiny.png");
     image::RgbImage::new(1, 1).save(&tiny).unwrap();
-    let other_size = write_bracket(&dir.join("."), &[2.0], 32, 32);
+    std::fs::create_dir(dir.join("o")).unwrap();
+    std::fs::create_dir(dir.join("n")).unwrap();
+    let other_size = write_bracket(&dir.join("o"), &[2.0], 32, 32);
     let other = dir.join("other.png");
     std::fs::rename(&other_size[0], &other).unwrap();
-    let noexif = write_bracket(&dir.join("."), &[1.0], 64, 48);
+    let noexif = write_bracket(&dir.join("n"), &[1.0], 64, 48);
     let noexif_p = dir.join("noexif.png");
     std::fs::rename(&noexif[0], &noexif_p).unwrap();
     let nodir = dir.join("no/such/folder/out.exr");
@@ -349,11 +351,11 @@ fn bad_input_table() {
                 name: "no exposure time in EXIF",
                 code: 1,
                 says: vec![
-                    format!("no exposure time in EXIF of {}", s(&noexif_p)),
+                    "no exposure time in EXIF of noexif.png".into(),
                     "--times".into(),
                 ],
             },
-            m(&[g[0], s(&noexif_p)], &["-o", &o]),
+            m(&[s(&noexif_p), g[0]], &["-o", &o]),
         ),
         (
             Case {
@@ -429,7 +431,7 @@ fn bad_input_table() {
             Case {
                 name: "output extension it cannot write",
                 code: 2,
-                says: vec!["out.tiff".into(), ".exr".into()],
+                says: vec!["out.tiff".into(), "exr, hdr, pfm".into()],
             },
             m(
                 &[g[0], g[1], g[2]],
