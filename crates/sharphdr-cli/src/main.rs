@@ -1,7 +1,9 @@
 //! The `sharphdr` binary: a thin layer over the library (argument parsing, messages, exit
 //! codes). Exit codes: 0 success, 1 failure, 2 usage error.
 
+pub mod font;
 mod merge;
+pub mod plots;
 pub mod progress;
 mod score;
 mod simulate;
