@@ -130,6 +130,20 @@ pub fn merge_with(
         *v = weights::taper_high(z as f64) as f32;
     }
     let inv_t: Vec<f32> = exposures.iter().map(|t| (1.0 / t) as f32).collect();
+    // weight x exposure / t per frame and channel: one lookup per sample for the numerator
+    let wxl: Vec<Vec<[f32; LUT]>> = (0..n)
+        .map(|i| {
+            (0..nc)
+                .map(|c| {
+                    let mut t = [0.0f32; LUT];
+                    for (z, v) in t.iter_mut().enumerate() {
+                        *v = ((wl[i][c][z] as f64) * (xs[c][z] as f64) / exposures[i]) as f32;
+                    }
+                    t
+                })
+                .collect()
+        })
+        .collect();
 
     let mut out: Vec<Vec<f32>> = (0..nc).map(|_| vec![0.0f32; w * h]).collect();
     let mut trusted = vec![0u8; w * h];
@@ -143,73 +157,125 @@ pub fn merge_with(
             let r: Vec<&mut [f32]> = chans.iter_mut().map(|it| it.next().unwrap()).collect();
             rows.push((y, r, tr));
         }
-        rows.into_par_iter().for_each(|(y, mut orow, trow)| {
-            let fr: Vec<Vec<&[f32]>> = frames
-                .iter()
-                .map(|f| f.channels.iter().map(|p| p.row(y)).collect())
-                .collect();
-            let vr: Vec<&[u8]> = valid.iter().map(|v| v.row(y)).collect();
-            let mut num = [0.0f64; 3];
-            let mut den = [0.0f64; 3];
-            for x in 0..w {
-                num[..nc].fill(0.0);
-                den[..nc].fill(0.0);
-                let mut best = (0.0f32, u8::MAX);
-                let (mut first, mut last) = (usize::MAX, 0usize);
-                let mut all_high = true;
+        rows.into_par_iter().for_each_init(
+            || RowScratch::new(n, w),
+            |sc, (y, mut orow, trow)| {
+                // per frame: the common high-end taper (0 where invalid)
+                sc.first.fill(u8::MAX);
+                sc.last.fill(0);
+                sc.any_unclipped.fill(false);
                 for i in 0..n {
-                    if vr[i][x] == 0 {
-                        continue;
-                    }
-                    if first == usize::MAX {
-                        first = i;
-                    }
-                    last = i;
-                    let zmax = fr[i].iter().fold(0.0f32, |m, p| m.max(p[x]));
-                    let s = lookup(&hi, zmax);
-                    if s > 0.0 {
-                        all_high = false;
-                    } else {
-                        continue;
-                    }
-                    for c in 0..nc {
-                        let z = fr[i][c][x];
-                        let wt = lookup(&wl[i][c], z) * s;
-                        if wt > 0.0 {
-                            num[c] += (wt * lookup(&xs[c], z) * inv_t[i]) as f64;
-                            den[c] += wt as f64;
+                    let vr = valid[i].row(y);
+                    let srow = &mut sc.s[i * w..(i + 1) * w];
+                    let rows: Vec<&[f32]> = frames[i].channels.iter().map(|p| p.row(y)).collect();
+                    for x in 0..w {
+                        if vr[x] == 0 {
+                            srow[x] = 0.0;
+                            continue;
                         }
-                        if c == gc && wt > best.0 {
-                            best = (wt, i as u8);
+                        if sc.first[x] == u8::MAX {
+                            sc.first[x] = i as u8;
+                        }
+                        sc.last[x] = i as u8;
+                        let zmax = rows.iter().fold(0.0f32, |m, r| m.max(r[x]));
+                        let v = lookup(&hi, zmax);
+                        srow[x] = v;
+                        if v > 0.0 {
+                            sc.any_unclipped[x] = true;
                         }
                     }
                 }
-                if first == usize::MAX {
-                    // valid in no frame: nothing observed; use the middle frame as is
-                    first = n / 2;
-                    last = n / 2;
-                }
-                let fallback = if all_high { first } else { last };
+                sc.best_w.fill(0.0);
+                sc.best_i.fill(u8::MAX);
                 for c in 0..nc {
-                    orow[c][x] = if den[c] > 0.0 {
-                        (num[c] / den[c]) as f32
+                    sc.num.fill(0.0);
+                    sc.den.fill(0.0);
+                    for i in 0..n {
+                        let zr = frames[i].channels[c].row(y);
+                        let srow = &sc.s[i * w..(i + 1) * w];
+                        let (wt_t, wx_t) = (&wl[i][c], &wxl[i][c]);
+                        for x in 0..w {
+                            let s = srow[x];
+                            if s == 0.0 {
+                                continue;
+                            }
+                            let z = zr[x];
+                            let wt = lookup(wt_t, z) * s;
+                            sc.num[x] += lookup(wx_t, z) * s;
+                            sc.den[x] += wt;
+                            if c == gc && wt > sc.best_w[x] {
+                                sc.best_w[x] = wt;
+                                sc.best_i[x] = i as u8;
+                            }
+                        }
+                    }
+                    let o = &mut orow[c];
+                    for x in 0..w {
+                        o[x] = if sc.den[x] > 0.0 {
+                            sc.num[x] / sc.den[x]
+                        } else {
+                            let k = fallback(sc.first[x], sc.last[x], sc.any_unclipped[x], n);
+                            lookup(&xs[c], frames[k].channels[c].row(y)[x]) * inv_t[k]
+                        };
+                    }
+                }
+                for (x, t) in trow.iter_mut().enumerate() {
+                    *t = if sc.best_i[x] == u8::MAX {
+                        fallback(sc.first[x], sc.last[x], sc.any_unclipped[x], n) as u8
                     } else {
-                        lookup(&xs[c], fr[fallback][c][x]) * inv_t[fallback]
+                        sc.best_i[x]
                     };
                 }
-                trow[x] = if best.1 == u8::MAX {
-                    fallback as u8
-                } else {
-                    best.1
-                };
-            }
-        });
+            },
+        );
     }
     let radiance = Image::from_planes(out.into_iter().map(|d| Plane::from_vec(w, h, d)).collect());
     Ok(MergeOutput {
         radiance,
         trusted: Plane::from_vec(w, h, trusted),
     })
+}
+
+/// Per-thread row buffers of the merge.
+struct RowScratch {
+    /// Per frame and pixel, the common high-end taper (0 where invalid).
+    s: Vec<f32>,
+    first: Vec<u8>,
+    last: Vec<u8>,
+    any_unclipped: Vec<bool>,
+    num: Vec<f32>,
+    den: Vec<f32>,
+    best_w: Vec<f32>,
+    best_i: Vec<u8>,
+}
+
+impl RowScratch {
+    fn new(n: usize, w: usize) -> Self {
+        RowScratch {
+            s: vec![0.0; n * w],
+            first: vec![0; w],
+            last: vec![0; w],
+            any_unclipped: vec![false; w],
+            num: vec![0.0; w],
+            den: vec![0.0; w],
+            best_w: vec![0.0; w],
+            best_i: vec![0; w],
+        }
+    }
+}
+
+/// The frame a channel with no weight takes its value from: the shortest valid frame when
+/// every valid frame is clipped high at the pixel, else the longest valid frame; the middle
+/// frame when no frame is valid.
+#[inline]
+fn fallback(first: u8, last: u8, any_unclipped: bool, n: usize) -> usize {
+    if first == u8::MAX {
+        n / 2
+    } else if any_unclipped {
+        last as usize
+    } else {
+        first as usize
+    }
 }
 
 /// Linear interpolation of a per-code table at a (possibly fractional) code, clamped to

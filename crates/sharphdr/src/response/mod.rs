@@ -209,8 +209,17 @@ pub fn recover(
     let log_t: Vec<f64> = exposures.iter().map(|t| t.ln()).collect();
     let mut curves = Vec::with_capacity(nc);
     let mut counts = Vec::with_capacity(nc);
+    let flat = sampling::flatness(&frames[reference]);
     for c in 0..nc {
-        let idx = sampling::select(frames, valid, reference, c, params.samples, params.seed);
+        let idx = sampling::select(
+            frames,
+            valid,
+            reference,
+            &flat,
+            c,
+            params.samples,
+            params.seed,
+        );
         let mut codes = Vec::with_capacity(idx.len() * n);
         let mut count = [0.0f64; 256];
         for &p in &idx {

@@ -65,43 +65,57 @@ fn grad2(p: &Plane<f32>) -> Plane<f32> {
     })
 }
 
+/// Squared gradient magnitude of the slightly blurred guide channel (green, or the only
+/// channel) of the reference frame: the flatness map shared by every channel's selection.
+pub fn flatness(reference: &Image) -> Plane<f32> {
+    grad2(&blur1(reference.guide_channel()))
+}
+
 /// Picks up to `n` sample pixel indices (`y * width + x`) for channel `channel`: flat in the
-/// reference frame, valid in every frame, unclipped in the reference, spread over the codes.
-/// The result is sorted and deterministic for a given `seed`. Returns fewer than `n` when there
-/// are not enough candidates (possibly none).
+/// reference frame (`flat` from [`flatness`]), valid in every frame, unclipped in the
+/// reference, spread over the codes of that channel. On large frames only a regular grid of
+/// about 400 000 candidate pixels is considered (more only cost time). The result is sorted and
+/// deterministic for a given `seed`. Returns fewer than `n` when there are not enough
+/// candidates (possibly none).
 pub fn select(
     frames: &[Image],
     valid: &[Plane<u8>],
     reference: usize,
+    flat: &Plane<f32>,
     channel: usize,
     n: usize,
     seed: u64,
 ) -> Vec<usize> {
     let refp = &frames[reference].channels[channel];
     let (w, h) = (refp.width(), refp.height());
-    let g2 = grad2(&blur1(refp));
+    let g2 = flat;
+    let stride = (((w * h) as f64 / 400_000.0).sqrt().floor() as usize).max(1);
     let nb = 256usize.div_ceil(BAND);
     let mut bands: Vec<Vec<(f32, usize)>> = vec![Vec::new(); nb];
-    for idx in 0..w * h {
-        let z = refp.data()[idx].round();
-        if !(1.0..=254.0).contains(&z) {
-            continue;
+    // one pixel in from the border: the gradient there is one-sided
+    for y in (1..h.saturating_sub(1)).step_by(stride) {
+        for x in (1..w.saturating_sub(1)).step_by(stride) {
+            let idx = y * w + x;
+            let z = refp.data()[idx].round();
+            if !(1.0..=254.0).contains(&z) {
+                continue;
+            }
+            if valid.iter().any(|v| v.data()[idx] == 0) {
+                continue;
+            }
+            bands[z as usize / BAND].push((g2.data()[idx], idx));
         }
-        if valid.iter().any(|v| v.data()[idx] == 0) {
-            continue;
-        }
-        // one pixel in from the border: the gradient there is one-sided
-        let (x, y) = (idx % w, idx / w);
-        if x == 0 || y == 0 || x + 1 == w || y + 1 == h {
-            continue;
-        }
-        bands[z as usize / BAND].push((g2.data()[idx], idx));
     }
     // the flattest fraction of each band
     for b in bands.iter_mut() {
-        b.sort_by(|a, c| a.0.total_cmp(&c.0).then(a.1.cmp(&c.1)));
         let keep = ((b.len() as f64 * FLAT_FRACTION).ceil() as usize).min(b.len());
-        b.truncate(keep);
+        if keep > 0 && keep < b.len() {
+            // a total order (gradient, then index): the kept set does not depend on the input
+            // order; then by index, so that the sampling below is reproducible
+            b.select_nth_unstable_by(keep - 1, |a, c| a.0.total_cmp(&c.0).then(a.1.cmp(&c.1)));
+            b.truncate(keep);
+            b.sort_unstable_by_key(|p| p.1);
+        }
     }
     // equal shares, leftovers redistributed to bands with spare candidates
     let mut quota = vec![0usize; nb];
@@ -160,7 +174,8 @@ mod tests {
         for y in 0..h {
             v.set(5, y, 0);
         }
-        let s = select(&frames, &[v], 0, 0, 200, 7);
+        let fl = flatness(&frames[0]);
+        let s = select(&frames, &[v], 0, &fl, 0, 200, 7);
         assert!(!s.is_empty() && s.len() <= 200);
         let mut on_texture = 0;
         for &i in &s {
@@ -182,11 +197,11 @@ mod tests {
         );
         let v = Plane::filled(w, h, 1u8);
         assert_eq!(
-            select(&frames, std::slice::from_ref(&v), 0, 0, 200, 7),
-            select(&frames, std::slice::from_ref(&v), 0, 0, 200, 7)
+            select(&frames, std::slice::from_ref(&v), 0, &fl, 0, 200, 7),
+            select(&frames, std::slice::from_ref(&v), 0, &fl, 0, 200, 7)
         );
         // spread: every band of the ramp is represented
-        let s = select(&frames, &[v], 0, 0, 320, 1);
+        let s = select(&frames, &[v], 0, &fl, 0, 320, 1);
         for b in 0..16 {
             let lo = (b * 16).max(1);
             let hi = (b * 16 + 15).min(254);
