@@ -2,6 +2,7 @@
 //! codes). Exit codes: 0 success, 1 failure, 2 usage error.
 
 pub mod font;
+pub mod html;
 mod merge;
 pub mod plots;
 pub mod progress;
