@@ -187,7 +187,7 @@ fn shaken_bracket_of_procedural_scene() {
             a / len as f64
         });
         let moving =
-            blurred.map(|v| (255.0 * (v.clamp(0.0, 1.0) as f64).powf(1.0 / 2.2)).round() as f32);
+            blurred.map(|v| (255.0 * v.clamp(0.0, 1.0).powf(1.0 / 2.2)).round() as f32);
         let t = align::estimate(&reference, &moving, &AlignParams::default()).unwrap();
         eprintln!("procedural bracket: truth {truth:?} estimate {t:?}");
         // 0.5 px / 0.05 degrees: the target; the line kernels are centred
