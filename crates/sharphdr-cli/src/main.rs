@@ -1,6 +1,7 @@
 //! The `sharphdr` binary: a thin layer over the library (argument parsing, messages, exit
 //! codes). Exit codes: 0 success, 1 failure, 2 usage error.
 
+pub mod extras;
 pub mod font;
 pub mod html;
 mod merge;
