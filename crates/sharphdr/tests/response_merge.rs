@@ -1,5 +1,7 @@
 //! Response recovery and merge: oracles, a hand-worked Debevec system, properties, synthetic
 //! brackets from a known curve, and end to end on the evaluation brackets.
+// several parallel per-channel arrays are indexed together
+#![allow(clippy::needless_range_loop)]
 
 use rand::{Rng, SeedableRng};
 use sharphdr::merge::{self, Weighting};
@@ -87,7 +89,13 @@ fn merge_of_one_exposure_with_the_linear_response_is_x_over_t() {
     let frame = Image::from_planes(planes);
     let curve = ResponseCurve::linear(3);
     let t = 0.037;
-    let out = merge::merge(&[frame.clone()], &all_valid(1, w, h), &[t], &curve).unwrap();
+    let out = merge::merge(
+        std::slice::from_ref(&frame),
+        &all_valid(1, w, h),
+        &[t],
+        &curve,
+    )
+    .unwrap();
     for c in 0..3 {
         for (i, &z) in frame.channels[c].data().iter().enumerate() {
             let want = curve.exposure(c, z) as f64 / t;

@@ -12,6 +12,7 @@ use crate::image::{Image, Plane};
 /// channel) at code 128 is 0; red and blue are balanced against green.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ResponseCurve {
+    /// Per channel (R, G, B or the one grey channel), g at codes 0..=255, natural log.
     pub g: Vec<[f64; 256]>,
 }
 
@@ -26,6 +27,7 @@ impl ResponseCurve {
             g: vec![t; n_channels],
         }
     }
+    /// Number of channels (1 or 3).
     pub fn n_channels(&self) -> usize {
         self.g.len()
     }
