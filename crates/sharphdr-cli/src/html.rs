@@ -167,6 +167,9 @@ pub fn crop_pair(
     )
 }
 
+/// 100 % crops (classic PNG, sharp PNG, top-left (x, y) of the window), from [`crop_pair`].
+pub type CropPair = (Vec<u8>, Vec<u8>, (usize, usize));
+
 /// One input frame as the report shows it.
 #[derive(Clone, Debug, Default)]
 pub struct ReportFrame {
@@ -194,7 +197,7 @@ pub struct Report {
     /// The preview (PNG or JPEG bytes).
     pub preview: Option<Vec<u8>>,
     /// 100 % crops: (classic, sharp) PNG bytes and the window's top-left corner.
-    pub crops: Option<(Vec<u8>, Vec<u8>, (usize, usize))>,
+    pub crops: Option<CropPair>,
     /// (caption, PNG bytes) per plot.
     pub plots: Vec<(String, Vec<u8>)>,
     pub frames: Vec<ReportFrame>,

@@ -176,7 +176,7 @@ impl Canvas {
 
 /// About `n` round tick values covering [lo, hi] (steps 1, 2 or 5 times a power of ten).
 pub fn nice_ticks(lo: f64, hi: f64, n: usize) -> Vec<f64> {
-    if !(hi > lo) || !lo.is_finite() || !hi.is_finite() {
+    if hi <= lo || !lo.is_finite() || !hi.is_finite() {
         return vec![lo];
     }
     let raw = (hi - lo) / n.max(1) as f64;
