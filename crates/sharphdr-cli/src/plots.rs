@@ -607,7 +607,8 @@ pub fn trusted_map(trusted: &Plane<u8>, times: &[f64], max_width: usize) -> Canv
         ((th as f64 * scale).round() as usize).max(1),
     );
     let legend_h = 30 + 18 * times.len().div_ceil(4).max(1);
-    let w = mw.max(360) + 20;
+    // wide enough for the title and up to four legend columns of 170 px
+    let w = mw.max(360).max(170 * times.len().clamp(1, 4)) + 20;
     let h = 40 + mh + legend_h;
     let mut c = Canvas::new(w, h);
     c.text_centred(w as i64 / 2, 10, "Frame trusted most per pixel", 2, BLACK);
