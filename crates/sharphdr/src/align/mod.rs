@@ -58,7 +58,7 @@ pub const MIN_SIDE: usize = 16;
 const COARSE_MIN_SIDE: usize = 48;
 /// The refinement's finest level has at most this many pixels (a 2000x1500 frame is refined
 /// at half resolution: its accuracy there is still a small fraction of a full pixel).
-const REFINE_MAX_PIXELS: usize = 1_300_000;
+const REFINE_MAX_PIXELS: usize = 600_000;
 /// Smoothing of the finest refinement level, full-resolution pixels (measured on the dev
 /// brackets: frames with different blur agree best at a scale of a few pixels).
 const REFINE_SIGMA_FULL: f64 = 3.0;

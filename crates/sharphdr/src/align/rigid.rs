@@ -68,38 +68,62 @@ pub fn warp(img: &Image, t: &Transform) -> (Image, Plane<u8>) {
         return (img.clone(), Plane::filled(w, h, 1u8));
     }
     let m = matrix(t, w, h);
+    let nc = img.channels.len();
     let mut mask = Plane::<u8>::new(w, h);
-    mask.data_mut()
-        .par_chunks_mut(w.max(1))
+    let mut outs: Vec<Plane<f32>> = (0..nc).map(|_| Plane::new(w, h)).collect();
+    // one pass over the pixels for the mask and every channel: rows in parallel, each row
+    // writes its own slice of every output
+    let mut rows: Vec<(&mut [u8], Vec<&mut [f32]>)> = {
+        let mut chans: Vec<std::slice::ChunksMut<'_, f32>> = outs
+            .iter_mut()
+            .map(|p| p.data_mut().chunks_mut(w.max(1)))
+            .collect();
+        mask.data_mut()
+            .chunks_mut(w.max(1))
+            .map(|mrow| (mrow, chans.iter_mut().map(|c| c.next().unwrap()).collect()))
+            .collect()
+    };
+    let src: Vec<&[f32]> = img.channels.iter().map(|p| p.data()).collect();
+    const EPS: f64 = 1e-6;
+    let (wmax, hmax) = (w as f64 - 1.0, h as f64 - 1.0);
+    rows.par_iter_mut()
         .enumerate()
-        .for_each(|(y, row)| {
-            for (x, v) in row.iter_mut().enumerate() {
-                let (xf, yf) = (x as f64, y as f64);
-                let sx = m[0] * xf + m[1] * yf + m[2];
-                let sy = m[3] * xf + m[4] * yf + m[5];
-                *v = u8::from(bilinear(&img.channels[0], sx, sy).is_some());
+        .for_each(|(y, (mrow, crow))| {
+            let yf = y as f64;
+            let (bx, by) = (m[1] * yf + m[2], m[4] * yf + m[5]);
+            for x in 0..w {
+                let xf = x as f64;
+                let sx = m[0] * xf + bx;
+                let sy = m[3] * xf + by;
+                if !(sx >= -EPS && sy >= -EPS && sx <= wmax + EPS && sy <= hmax + EPS) {
+                    continue; // outputs hold 0, mask 0
+                }
+                let sx = sx.clamp(0.0, wmax);
+                let sy = sy.clamp(0.0, hmax);
+                // truncation is floor for non-negative values
+                let x0 = (sx as usize).min(w.saturating_sub(2));
+                let y0 = (sy as usize).min(h.saturating_sub(2));
+                let fx = (sx - x0 as f64) as f32;
+                let fy = (sy - y0 as f64) as f32;
+                let x1 = (x0 + 1).min(w - 1);
+                let y1 = (y0 + 1).min(h - 1);
+                let (i00, i01, i10, i11) = (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
+                mrow[x] = 1;
+                for (c, d) in src.iter().enumerate() {
+                    let (a, b, cc, e) = (d[i00], d[i01], d[i10], d[i11]);
+                    // fx = 0 (fy = 0) returns the left (top) value exactly
+                    let top = if fx == 0.0 { a } else { a + (b - a) * fx };
+                    let bot = if fx == 0.0 { cc } else { cc + (e - cc) * fx };
+                    crow[c][x] = if fy == 0.0 {
+                        top
+                    } else {
+                        top + (bot - top) * fy
+                    };
+                }
             }
         });
-    let channels = img
-        .channels
-        .iter()
-        .map(|p| {
-            let mut out = Plane::<f32>::new(w, h);
-            out.data_mut()
-                .par_chunks_mut(w.max(1))
-                .enumerate()
-                .for_each(|(y, row)| {
-                    for (x, v) in row.iter_mut().enumerate() {
-                        let (xf, yf) = (x as f64, y as f64);
-                        let sx = m[0] * xf + m[1] * yf + m[2];
-                        let sy = m[3] * xf + m[4] * yf + m[5];
-                        *v = bilinear(p, sx, sy).unwrap_or(0.0);
-                    }
-                });
-            out
-        })
-        .collect();
-    (Image { channels }, mask)
+    drop(rows);
+    (Image { channels: outs }, mask)
 }
 
 /// Warps one plane (bilinear), NaN where the sample falls outside. Used by the estimator.
