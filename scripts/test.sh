@@ -19,4 +19,7 @@ if [ -d ../shared/eval ] && python3 -c "import cv2, OpenEXR, piexif, scipy" 2>/d
   fi
   export SHARPHDR_EVAL_DEV="$EVAL_DEV"
 fi
+# Headless Chromium for the HTML report test (skips with a message where it cannot be installed)
+command -v chromium >/dev/null || { apt-get update -qq && apt-get install -y -qq chromium >/dev/null; } ||
+  echo "warning: could not install chromium; the browser tests will skip" >&2
 cargo test --workspace --all-targets

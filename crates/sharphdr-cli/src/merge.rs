@@ -8,6 +8,8 @@ use std::time::Instant;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
+    #[command(flatten)]
+    pub extras: crate::extras::ExtraArgs,
     /// The bracket's frames (JPEG, PNG, TIFF; 8 or 16 bit; any order).
     #[arg(required = true)]
     pub images: Vec<PathBuf>,
@@ -97,6 +99,8 @@ fn check_ext(path: &Path, allowed: &[&str], what: &str) -> Result<(), Failure> {
 }
 
 pub fn run(a: Args) -> Result<(), Failure> {
+    a.extras.validate()?;
+    let mut rep = a.extras.reporter();
     check_ext(&a.output, &["exr", "hdr", "pfm"], "an HDR image")?;
     if let Some(p) = &a.preview {
         check_ext(p, &["png", "jpg", "jpeg"], "a preview")?;
@@ -171,6 +175,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let t0 = Instant::now();
     let bracket = io::load_bracket(&a.images, times.as_deref())?;
     let decode_ms = t0.elapsed().as_secs_f64() * 1e3;
+    rep.record("decode", decode_ms);
+    let frames_x = crate::extras::frame_infos(&bracket);
 
     let frames_info: Vec<serde_json::Value> = bracket
         .frames()
@@ -222,7 +228,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         ..Default::default()
     };
     let times_s: Vec<f64> = bracket.frames().iter().map(|f| f.time.0).collect();
-    let mut rec = sharphdr::reconstruct(bracket, &params, &mut sharphdr::progress::silent)?;
+    let mut rec = sharphdr::reconstruct(bracket, &params, &mut rep.callback())?;
 
     let t0 = Instant::now();
     let attributes = vec![
@@ -249,6 +255,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         },
     )?;
     let write_ms = t0.elapsed().as_secs_f64() * 1e3;
+    rep.record("write", write_ms);
     if let Some(p) = &a.preview {
         let t0 = Instant::now();
         let rgb = sharphdr::tonemap::preview(&rec.radiance);
@@ -301,5 +308,6 @@ pub fn run(a: Args) -> Result<(), Failure> {
             std::fs::write(tmp, text.as_bytes()).map_err(|e| sharphdr::Error::io(tmp, e))
         })?;
     }
+    crate::extras::finish(&a.extras, &mut rep, &rec, &frames_x, &a.output)?;
     Ok(())
 }
