@@ -5,6 +5,7 @@ pub mod extras;
 pub mod font;
 pub mod html;
 mod merge;
+pub mod params;
 pub mod plots;
 pub mod progress;
 mod score;

@@ -42,9 +42,10 @@ pub struct Args {
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Seed for every random choice (response samples).
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    /// Seed for every random choice (response samples; sets response.seed and deblur.seed).
+    /// Integer, default 0 (or the value from --params).
+    #[arg(long)]
+    pub seed: Option<u64>,
     /// Write 32-bit float EXR instead of half.
     #[arg(long)]
     pub float: bool,
@@ -52,12 +53,22 @@ pub struct Args {
     #[arg(long = "no-deblur")]
     pub no_deblur: bool,
     /// Deblurring method: `default` (weighted, gradient-domain, works on real brackets) or
-    /// `paper` (Lu et al. 2009 as written, for reference).
-    #[arg(long, value_enum, default_value_t = MethodArg::Default)]
-    pub method: MethodArg,
-    /// Side of the blur kernels in pixels (odd, 3..=101, smaller than the image).
-    #[arg(long = "kernel-size", default_value_t = 31)]
-    pub kernel_size: usize,
+    /// `paper` (Lu et al. 2009 as written, for reference; also sets deblur.max_iterations to
+    /// 12). Default: `default` (or the value from --params).
+    #[arg(long, value_enum)]
+    pub method: Option<MethodArg>,
+    /// Side of the blur kernels in pixels (odd, 3..=101, smaller than the image). Default 31
+    /// (or the value from --params).
+    #[arg(long = "kernel-size")]
+    pub kernel_size: Option<usize>,
+    /// Parameter preset: `fast` (2 deblur iterations, 256 px crop, shorter solves),
+    /// `balanced` (the library defaults), `best` (up to 12 iterations, 512 px crop, longer
+    /// solves). --params and explicit flags go on top. Default balanced.
+    #[arg(long, value_enum)]
+    pub preset: Option<crate::params::Preset>,
+    /// TOML parameter file loaded on top of --preset (see --help for every key).
+    #[arg(long, value_name = "FILE.toml", long_help = crate::params::help_text())]
+    pub params: Option<PathBuf>,
     /// Write the estimated kernels here: kernel-<i>.png (scaled to the maximum, enlarged) and
     /// kernels.json (raw values, size, centroid).
     #[arg(long)]
@@ -143,12 +154,50 @@ pub fn run(a: Args) -> Result<(), Failure> {
         }
     }
 
-    if a.kernel_size % 2 == 0 || !(3..=101).contains(&a.kernel_size) {
-        return Err(usage(format!(
-            "--kernel-size {}: expected an odd number 3..=101",
-            a.kernel_size
-        )));
+    if let Some(k) = a.kernel_size {
+        if k % 2 == 0 || !(3..=101).contains(&k) {
+            return Err(usage(format!(
+                "--kernel-size {k}: expected an odd number 3..=101"
+            )));
+        }
     }
+    let preset = a.preset.unwrap_or_default();
+    let mut settings = crate::params::Settings::preset(preset);
+    if let Some(p) = &a.params {
+        settings = settings.load_over(p)?;
+    }
+    if a.no_align {
+        settings.stages.align = false;
+    }
+    if a.no_deblur {
+        settings.stages.deblur = false;
+    }
+    if let Some(seed) = a.seed {
+        settings.response.seed = seed;
+        settings.deblur.seed = seed;
+    }
+    match a.method {
+        Some(MethodArg::Paper) => {
+            let paper = sharphdr::deblur::DeblurParams::paper();
+            settings.deblur.method = paper.method;
+            settings.deblur.max_iterations = paper.max_iterations;
+        }
+        Some(MethodArg::Default) => {
+            settings.deblur.method = sharphdr::deblur::Method::Default;
+        }
+        None => {}
+    }
+    if let Some(k) = a.kernel_size {
+        settings.deblur.kernel_size = k;
+    }
+    if settings.stages.deblur {
+        settings
+            .deblur
+            .validate()
+            .map_err(|e| usage(format!("deblur parameters: {e}")))?;
+    }
+    let settings = settings;
+    let kernel_size = settings.deblur.kernel_size;
     if let Some(d) = &a.kernels {
         if !d.is_dir() {
             return Err(usage(format!(
@@ -157,19 +206,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
             )));
         }
     }
-    let deblur = if a.no_deblur {
-        None
-    } else {
-        let base = match a.method {
-            MethodArg::Default => sharphdr::deblur::DeblurParams::default(),
-            MethodArg::Paper => sharphdr::deblur::DeblurParams::paper(),
-        };
-        Some(sharphdr::deblur::DeblurParams {
-            kernel_size: a.kernel_size,
-            seed: a.seed,
-            ..base
-        })
-    };
+    let deblur = settings.stages.deblur.then(|| settings.deblur.clone());
 
     let t_start = Instant::now();
     let t0 = Instant::now();
@@ -192,10 +229,10 @@ pub fn run(a: Args) -> Result<(), Failure> {
             })
         })
         .collect();
-    if !a.no_deblur && a.kernel_size >= bracket.width().min(bracket.height()) {
+    if settings.stages.deblur && kernel_size >= bracket.width().min(bracket.height()) {
         return Err(usage(format!(
             "--kernel-size {} is not smaller than the image ({}x{})",
-            a.kernel_size,
+            kernel_size,
             bracket.width(),
             bracket.height()
         )));
@@ -218,14 +255,11 @@ pub fn run(a: Args) -> Result<(), Failure> {
     };
     let params = Params {
         reference,
-        no_align: a.no_align,
+        no_align: !settings.stages.align,
         response_in,
         deblur,
-        response: sharphdr::ResponseParams {
-            seed: a.seed,
-            ..Default::default()
-        },
-        ..Default::default()
+        align: settings.align.clone(),
+        response: settings.response.clone(),
     };
     let times_s: Vec<f64> = bracket.frames().iter().map(|f| f.time.0).collect();
     let mut rec = sharphdr::reconstruct(bracket, &params, &mut rep.callback())?;
@@ -254,6 +288,22 @@ pub fn run(a: Args) -> Result<(), Failure> {
             ..Default::default()
         },
     )?;
+    let params_file = crate::params::params_path(&a.output);
+    let header = format!(
+        "sharphdr {} effective parameters of {} (preset {:?}{})\nload with: sharphdr merge ... --params {}",
+        env!("CARGO_PKG_VERSION"),
+        a.output.display(),
+        preset,
+        a.params
+            .as_ref()
+            .map(|p| format!(", --params {}", p.display()))
+            .unwrap_or_default(),
+        params_file.display()
+    );
+    let text = settings.to_toml(&header);
+    io::atomic_write(&params_file, |tmp| {
+        std::fs::write(tmp, text.as_bytes()).map_err(|e| sharphdr::Error::io(tmp, e))
+    })?;
     let write_ms = t0.elapsed().as_secs_f64() * 1e3;
     rep.record("write", write_ms);
     if let Some(p) = &a.preview {
@@ -294,10 +344,10 @@ pub fn run(a: Args) -> Result<(), Failure> {
             "alignment": rec.alignment,
             "milliseconds": stages,
             "warnings": rec.warnings,
-            "deblur": if a.no_deblur { serde_json::Value::Null } else {
+            "deblur": if !settings.stages.deblur { serde_json::Value::Null } else {
                 serde_json::json!({
-                    "method": format!("{:?}", a.method).to_lowercase(),
-                    "kernel_size": a.kernel_size,
+                    "method": format!("{:?}", settings.deblur.method).to_lowercase(),
+                    "kernel_size": kernel_size,
                     "iterations": rec.iterations,
                     "kernel_centroids": rec.kernels.iter().map(|k| k.centroid()).collect::<Vec<_>>(),
                 })
