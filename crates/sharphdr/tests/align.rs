@@ -189,8 +189,7 @@ fn shaken_bracket_of_procedural_scene() {
             }
             a / len as f64
         });
-        let moving =
-            blurred.map(|v| (255.0 * v.clamp(0.0, 1.0).powf(1.0 / 2.2)).round() as f32);
+        let moving = blurred.map(|v| (255.0 * v.clamp(0.0, 1.0).powf(1.0 / 2.2)).round() as f32);
         let t = align::estimate(&reference, &moving, &AlignParams::default()).unwrap();
         eprintln!("procedural bracket: truth {truth:?} estimate {t:?}");
         // 0.5 px / 0.05 degrees: the target; the line kernels are centred
@@ -204,7 +203,9 @@ fn shaken_bracket_of_procedural_scene() {
 }
 
 fn dev_dir() -> std::path::PathBuf {
-    std::path::PathBuf::from("/work/evalout/dev")
+    std::env::var_os("SHARPHDR_EVAL_DEV")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| std::path::PathBuf::from("/work/evalout/dev"))
 }
 
 /// Centroid of a kernel relative to its centre, (x, y) pixels.

@@ -10,7 +10,10 @@ use sharphdr::{Image, Plane};
 use std::path::{Path, PathBuf};
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data");
-const EVAL_DEV: &str = "/work/evalout/dev";
+/// The synthetic evaluation brackets (`scripts/test.sh` builds them and sets the variable).
+fn eval_dev() -> String {
+    std::env::var("SHARPHDR_EVAL_DEV").unwrap_or_else(|_| "/work/evalout/dev".to_string())
+}
 
 fn all_valid(n: usize, w: usize, h: usize) -> Vec<Plane<u8>> {
     (0..n).map(|_| Plane::filled(w, h, 1u8)).collect()
@@ -396,7 +399,7 @@ struct Case {
 }
 
 fn static5_cases() -> Vec<Case> {
-    let Ok(rd) = std::fs::read_dir(EVAL_DEV) else {
+    let Ok(rd) = std::fs::read_dir(eval_dev()) else {
         return Vec::new();
     };
     let mut dirs: Vec<PathBuf> = rd
@@ -451,7 +454,8 @@ fn static5_curves_beat_opencv_and_highlights_have_no_holes() {
     let cases = static5_cases();
     if cases.is_empty() {
         eprintln!(
-            "skipping: {EVAL_DEV} not found (build it with ../shared/eval/bench.py build dev)"
+            "skipping: {} not found (build it with ../shared/eval/bench.py build dev)",
+            eval_dev()
         );
         return;
     }
