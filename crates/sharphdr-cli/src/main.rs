@@ -1,6 +1,7 @@
 //! The `sharphdr` binary: a thin layer over the library (argument parsing, messages, exit
 //! codes). Exit codes: 0 success, 1 failure, 2 usage error.
 
+mod batch;
 pub mod extras;
 pub mod font;
 pub mod html;
@@ -36,6 +37,9 @@ enum Command {
     Score(score::Args),
     /// Tone-map an HDR image (.exr, .hdr, .pfm) to a display image (.png, .jpg, .tif).
     Tonemap(tonemap::Args),
+    /// Find the brackets in a folder of photos and merge each (resumable, keeps going past a
+    /// bad bracket, prints a summary; exit 1 if any failed).
+    Batch(batch::Args),
 }
 
 /// An error that carries its exit code.
@@ -83,6 +87,7 @@ fn main() -> ExitCode {
         Command::Simulate(a) => simulate::run(a),
         Command::Score(a) => score::run(a),
         Command::Tonemap(a) => tonemap::run(a),
+        Command::Batch(a) => batch::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,149 @@
+//! `sharphdr batch`: grouping, keep-going past a bad bracket, the summary, resuming.
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_sharphdr"))
+}
+
+/// Interleaved 8-bit RGB of a smooth field + texture seen at exposure `t` (gamma 2.2).
+fn frame_rgb(w: usize, h: usize, t: f64, seed: f64) -> Vec<u8> {
+    let mut v = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        for x in 0..w {
+            let e = 0.02
+                * (1.0 + 30.0 * (x as f64 / w as f64))
+                * (1.2 + ((x as f64 * 0.7 + seed).sin() * (y as f64 * 0.45).cos()));
+            for k in [0.9, 1.0, 0.8] {
+                let c = (e * k * t * 8.0).clamp(0.0, 1.0).powf(1.0 / 2.2);
+                v.push((c * 255.0).round() as u8);
+            }
+        }
+    }
+    v
+}
+
+/// Writes a JPEG bracket with EXIF exposure times (sharphdr::synth::write_frame).
+fn jpeg_bracket(dir: &Path, prefix: &str, times: &[f64]) {
+    for (i, &t) in times.iter().enumerate() {
+        let p = dir.join(format!("{prefix}{i}.jpg"));
+        sharphdr::synth::write_frame(&p, 64, 48, &frame_rgb(64, 48, t, i as f64), t).unwrap();
+    }
+}
+
+fn batch(dir: &Path, out: &Path, extra: &[&str]) -> Output {
+    bin()
+        .arg("batch")
+        .arg(dir)
+        .arg("-o")
+        .arg(out)
+        .args(["--no-deblur", "--threads", "2"])
+        .args(extra)
+        .output()
+        .unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+#[test]
+fn groups_by_exposure_pattern_keeps_going_and_resumes() {
+    let d = tempfile::tempdir().unwrap();
+    let inp = d.path().join("in");
+    let out = d.path().join("out");
+    std::fs::create_dir(&inp).unwrap();
+    let times = [0.25, 1.0, 4.0];
+    jpeg_bracket(&inp, "a", &times);
+    jpeg_bracket(&inp, "b", &times);
+    jpeg_bracket(&inp, "c", &times);
+    // c1 is corrupt: its middle is gone (no EXIF time either, so it stays in bracket c)
+    let c1 = inp.join("c1.jpg");
+    let bytes = std::fs::read(&c1).unwrap();
+    std::fs::write(&c1, &bytes[bytes.len() / 2..]).unwrap();
+
+    let o = batch(&inp, &out, &[]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    assert!(
+        t.contains("3 bracket(s): 2 merged, 0 skipped (already complete), 1 failed"),
+        "{t}"
+    );
+    assert!(t.contains("FAILED   c0.exr") && t.contains("c1.jpg"), "{t}");
+    for s in ["a0", "b0"] {
+        for ext in ["exr", "jpg", "params.toml"] {
+            assert!(out.join(format!("{s}.{ext}")).is_file(), "{s}.{ext}: {t}");
+        }
+    }
+    assert!(!out.join("c0.exr").exists());
+    let hdr = image::open(out.join("a0.jpg")).unwrap();
+    assert_eq!((hdr.width(), hdr.height()), (64, 48));
+    let mtime = |p: &Path| std::fs::metadata(p).unwrap().modified().unwrap();
+    let before = mtime(&out.join("a0.exr"));
+
+    // second run: the two complete brackets are skipped, the bad one fails again
+    let o = batch(&inp, &out, &[]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    assert!(
+        t.contains("0 merged, 2 skipped (already complete), 1 failed"),
+        "{t}"
+    );
+    assert_eq!(
+        before,
+        mtime(&out.join("a0.exr")),
+        "a skipped output was rewritten"
+    );
+
+    // without the bad bracket everything is skipped and the run succeeds
+    for i in 0..3 {
+        std::fs::remove_file(inp.join(format!("c{i}.jpg"))).unwrap();
+    }
+    let o = batch(&inp, &out, &[]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(0), "{t}");
+    assert!(t.contains("2 bracket(s): 0 merged, 2 skipped"), "{t}");
+
+    // an input newer than its output makes the bracket run again
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    jpeg_bracket(&inp, "b", &times);
+    let o = batch(&inp, &out, &[]);
+    let t = text(&o);
+    assert!(t.contains("1 merged, 1 skipped"), "{t}");
+}
+
+#[test]
+fn fixed_groups_with_times_for_pngs_and_memory_limit() {
+    let d = tempfile::tempdir().unwrap();
+    let inp = d.path().join("in");
+    let out = d.path().join("out");
+    std::fs::create_dir(&inp).unwrap();
+    // PNGs have no EXIF: --times is applied to each group of 3, in name order
+    for (i, t) in [0.25, 1.0, 4.0, 0.25, 1.0, 4.0].iter().enumerate() {
+        let img = image::RgbImage::from_raw(64, 48, frame_rgb(64, 48, *t, 0.0)).unwrap();
+        img.save(inp.join(format!("p{i}.png"))).unwrap();
+    }
+    // a tiny budget forces one bracket at a time; the result is the same
+    let o = batch(&inp, &out, &["--times", "1/4,1,4", "--max-memory", "1K"]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("1 at once"), "{t}");
+    assert!(t.contains("2 merged"), "{t}");
+    let one = std::fs::read(out.join("p0.exr")).unwrap();
+    assert!(out.join("p3.exr").is_file());
+
+    let out2 = d.path().join("out2");
+    let o = batch(&inp, &out2, &["--group", "3", "--times", "1/4,1,4"]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("2 at once"), "{t}");
+    assert_eq!(one, std::fs::read(out2.join("p0.exr")).unwrap());
+
+    // --group disagreeing with --times is a usage error
+    let o = batch(&inp, &out2, &["--group", "2", "--times", "1/4,1,4"]);
+    assert_eq!(o.status.code(), Some(2), "{}", text(&o));
+}
