@@ -260,10 +260,10 @@ pub(crate) fn estimate_gradients(
     fft: &Fft2,
     sharp: [&[f32]; 2],
     blurred: [&[f32]; 2],
-    mask: &[f32],
+    mask: [&[f32]; 2],
     init: &Kernel,
     p: &GradientKernelParams,
-) -> Kernel {
+) -> KernelEstimate {
     let (w, h) = (fft.width(), fft.height());
     let size = init.size();
     let n = size * size;
@@ -280,7 +280,7 @@ pub(crate) fn estimate_gradients(
     let mut tmp = vec![0.0f32; w * h];
     let mut spec = fft.new_spectrum();
     for d in 0..2 {
-        for ((t, &b), &m) in tmp.iter_mut().zip(blurred[d]).zip(mask) {
+        for ((t, &b), &m) in tmp.iter_mut().zip(blurred[d]).zip(mask[d]) {
             *t = b * m;
         }
         fft.forward(&tmp, &mut spec);
@@ -299,13 +299,17 @@ pub(crate) fn estimate_gradients(
         .map(|d| {
             sharp[d]
                 .iter()
-                .zip(mask)
+                .zip(mask[d])
                 .map(|(&s, &m)| (m as f64) * (s as f64).powi(2))
                 .sum::<f64>()
         })
         .sum();
     if energy <= 0.0 {
-        return init.clone();
+        return KernelEstimate {
+            kernel: init.clone(),
+            residual: 0.0,
+            delta_residual: 0.0,
+        };
     }
     let gamma = p.gamma * energy;
     let apply = |k: &[f64]| -> Vec<f64> {
@@ -318,7 +322,7 @@ pub(crate) fn estimate_gradients(
             spec.copy_from_slice(&ks);
             multiply(&mut spec, &s_spec[d], false);
             fft.inverse(&mut spec, &mut tmp);
-            for (t, &m) in tmp.iter_mut().zip(mask) {
+            for (t, &m) in tmp.iter_mut().zip(mask[d]) {
                 *t *= m;
             }
             fft.forward(&tmp, &mut spec);
@@ -367,12 +371,134 @@ pub(crate) fn estimate_gradients(
         .iter()
         .map(|&v| if v > p.threshold * max { v as f32 } else { 0.0 })
         .collect();
-    Kernel::from_taps(size, taps)
+    let est = Kernel::from_taps(size, taps);
+    // residual of the data term, sum_d sum_x m (k * S_d - B_d)^2, from the quadratic form
+    let c: f64 = (0..2)
+        .map(|d| {
+            blurred[d]
+                .iter()
+                .zip(mask[d])
+                .map(|(&b, &m)| m as f64 * (b as f64).powi(2))
+                .sum::<f64>()
+        })
+        .sum();
+    let residual = |k: &Kernel| {
+        let kv: Vec<f64> = k.data().iter().map(|&v| v as f64).collect();
+        let ak = apply(&kv);
+        let kak: f64 = kv.iter().zip(&ak).map(|(a, b)| a * b).sum();
+        let kk: f64 = kv.iter().map(|v| v * v).sum();
+        let kb: f64 = kv.iter().zip(&rhs).map(|(a, b)| a * b).sum();
+        (kak - gamma * kk - 2.0 * kb + c).max(0.0)
+    };
+    let (r_est, r_delta) = (residual(&est), residual(&Kernel::delta(size)));
+    KernelEstimate {
+        kernel: est,
+        residual: r_est,
+        delta_residual: r_delta,
+    }
+}
+
+/// A kernel estimate with the data residual it leaves and the one the delta leaves (the
+/// evidence that the frame is blurred at all).
+pub(crate) struct KernelEstimate {
+    pub kernel: Kernel,
+    pub residual: f64,
+    pub delta_residual: f64,
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::fft::convolve_same;
+    use crate::image::Plane;
+    use rand::{Rng, SeedableRng};
+
+    /// A blocky random scene (piecewise constant rectangles: strong edges in every direction).
+    fn scene(w: usize, h: usize, seed: u64) -> Plane<f32> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut p = Plane::filled(w, h, 0.5f32);
+        for _ in 0..60 {
+            let (x0, y0) = (rng.gen_range(0..w), rng.gen_range(0..h));
+            let (bw, bh) = (rng.gen_range(4..w / 3), rng.gen_range(4..h / 3));
+            let v = rng.gen_range(0.0f32..1.0);
+            for y in y0..(y0 + bh).min(h) {
+                for x in x0..(x0 + bw).min(w) {
+                    p.set(x, y, v);
+                }
+            }
+        }
+        p
+    }
+
+    fn levin(k: usize) -> Kernel {
+        let path = format!(
+            "{}/../../../shared/data/kernels/levin2009/levin09_kernel{k}.txt",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        let text = std::fs::read_to_string(path).unwrap();
+        let rows: Vec<Vec<f32>> = text
+            .lines()
+            .filter(|l| !l.trim().is_empty())
+            .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+            .collect();
+        let size = rows.len() | 1;
+        let mut d = vec![0.0; size * size];
+        for (y, r) in rows.iter().enumerate() {
+            for (x, &v) in r.iter().enumerate() {
+                d[y * size + x] = v;
+            }
+        }
+        Kernel::from_taps(size, d)
+    }
+
+    #[test]
+    fn gradient_kernel_step_recovers_a_levin_kernel() {
+        let (w, h) = (160, 128);
+        let sharp = scene(w, h, 11);
+        let truth = levin(4).resized(27); // 27 taps, the largest Levin kernel
+        let blurred = convolve_same(&sharp, truth.data(), truth.size());
+        let size = 31;
+        let fft = Fft2::new(w, h);
+        let grad = |p: &Plane<f32>| {
+            let mut gx = vec![0.0f32; w * h];
+            let mut gy = vec![0.0f32; w * h];
+            for y in 0..h - 1 {
+                for x in 0..w - 1 {
+                    gx[y * w + x] = p.get(x + 1, y) - p.get(x, y);
+                    gy[y * w + x] = p.get(x, y + 1) - p.get(x, y);
+                }
+            }
+            [gx, gy]
+        };
+        let (sg, bg) = (grad(&sharp), grad(&blurred));
+        // equations only where the kernel footprint lies inside the image (zero padding of
+        // the blur makes the border unlike the model)
+        let r = size / 2 + 1;
+        let mask: Vec<f32> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                (x >= r && y >= r && x + r < w && y + r < h) as u8 as f32
+            })
+            .collect();
+        let p = GradientKernelParams {
+            gamma: 1e-3,
+            iterations: 50,
+            threshold: 0.05,
+        };
+        let k = estimate_gradients(
+            &fft,
+            [&sg[0], &sg[1]],
+            [&bg[0], &bg[1]],
+            [&mask, &mask],
+            &Kernel::delta(size),
+            &p,
+        )
+        .kernel;
+        let ncc = kernel_ncc(&k, &truth, 2);
+        // noise-free, exact model: only the Tikhonov term and the thresholding separate the
+        // estimate from the truth; 0.9 is the bar issue 3 sets for a recovered kernel
+        assert!(ncc > 0.9, "ncc {ncc}");
+    }
 
     #[test]
     fn kernel_invariants() {

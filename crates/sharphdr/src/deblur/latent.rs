@@ -146,6 +146,45 @@ impl WeightedSystem<'_> {
         p
     }
 
+    /// The diagonal of the system matrix: `sum_i (W_i corr K_i^2) + lambda (Omega_x(x) +
+    /// Omega_x(x - 1) + Omega_y(x) + Omega_y(x - w)) + mu`.
+    fn diagonal(&self) -> Vec<f32> {
+        let fft = self.fft;
+        let (gw, gh) = (fft.width(), fft.height());
+        let mut acc = fft.new_spectrum();
+        let mut spec = fft.new_spectrum();
+        // |K_i|^2 in space is K_i squared tap-wise: its spectrum is the autocorrelation of
+        // K_i's spectrum, computed in space: square the kernel's circular image
+        let mut kimg = vec![0.0f32; gw * gh];
+        for i in 0..self.b.len() {
+            spec.copy_from_slice(self.k[i]);
+            fft.inverse(&mut spec, &mut kimg);
+            for v in kimg.iter_mut() {
+                *v *= *v;
+            }
+            let mut k2 = fft.new_spectrum();
+            fft.forward(&kimg, &mut k2);
+            fft.forward(self.w[i], &mut spec);
+            multiply(&mut spec, &k2, true);
+            for (a, s) in acc.iter_mut().zip(&spec) {
+                *a += s;
+            }
+        }
+        let mut d = vec![0.0f32; gw * gh];
+        fft.inverse(&mut acc, &mut d);
+        let [ox, oy] = self.omega;
+        for y in 0..gh {
+            for x in 0..gw {
+                let i = y * gw + x;
+                let xl = y * gw + (x + gw - 1) % gw;
+                let yu = ((y + gh - 1) % gh) * gw + x;
+                d[i] = d[i].max(0.0) + self.lambda * (ox[i] + ox[xl] + oy[i] + oy[yu]) + self.mu[i];
+                d[i] = 1.0 / d[i].max(1e-12);
+            }
+        }
+        d
+    }
+
     /// `0.5 E^T A E - E^T rhs` relative value is not needed; the weighted data energy
     /// `sum_i sum_x W_i (K_i * E - B_i)^2` is (for the iteration records).
     pub fn data_energy(&self, e: &[f32]) -> f64 {
@@ -190,7 +229,7 @@ pub(crate) fn solve_weighted(
     e: &mut [f32],
     iterations: usize,
     tol: f64,
-    precondition: bool,
+    precondition: super::Preconditioner,
 ) -> usize {
     let n = e.len();
     let fft = sys.fft;
@@ -199,13 +238,22 @@ pub(crate) fn solve_weighted(
     sys.apply(e, &mut ae);
     let mut r: Vec<f32> = rhs.iter().zip(&ae).map(|(b, a)| b - a).collect();
     drop(rhs);
-    let pre = if precondition {
-        Some(sys.preconditioner())
-    } else {
-        None
+    use super::Preconditioner as P;
+    let pre = match precondition {
+        P::Fourier => Some(sys.preconditioner()),
+        _ => None,
     };
-    let apply_pre = |r: &[f32], z: &mut [f32]| match &pre {
-        Some(p) => {
+    let diag = match precondition {
+        P::Diagonal => Some(sys.diagonal()),
+        _ => None,
+    };
+    let apply_pre = |r: &[f32], z: &mut [f32]| match (&pre, &diag) {
+        (_, Some(d)) => {
+            z.par_iter_mut()
+                .zip(r.par_iter().zip(d.par_iter()))
+                .for_each(|(z, (&r, &d))| *z = r * d);
+        }
+        (Some(p), _) => {
             let mut s = fft.new_spectrum();
             fft.forward(r, &mut s);
             s.par_iter_mut()
@@ -213,7 +261,7 @@ pub(crate) fn solve_weighted(
                 .for_each(|(v, &q)| *v *= q);
             fft.inverse(&mut s, z);
         }
-        None => z.copy_from_slice(r),
+        (None, None) => z.copy_from_slice(r),
     };
     let mut z = vec![0.0f32; n];
     apply_pre(&r, &mut z);

@@ -52,6 +52,21 @@ pub enum Method {
     Paper,
 }
 
+/// Preconditioner of the latent step's conjugate gradients.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Preconditioner {
+    /// Plain conjugate gradients.
+    None,
+    /// Jacobi: the system's diagonal (handles weights that vary by orders of magnitude
+    /// between dark and bright pixels).
+    #[default]
+    Diagonal,
+    /// The Fourier-diagonal solve with every weight replaced by its mean (exact for uniform
+    /// weights; poor when they vary a lot).
+    Fourier,
+}
+
 /// Parameters of [`deblur`]. `Default` gives the tuned values; [`DeblurParams::validate`]
 /// checks ranges.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -69,8 +84,13 @@ pub struct DeblurParams {
     /// Default 0.01.
     pub tolerance: f64,
     /// Gradient prior weight on E relative to the local data precision (dimensionless,
-    /// > 0). Default 0.02 (chosen on the synthetic brackets).
+    /// > 0), used by the final full-resolution solve. Default 1e-4, measured on the
+    /// synthetic StillLife bracket (tests/deblur.rs): non-blind PSNR-mu is flat from 1e-6 to
+    /// 3e-3 (32.3-32.9 dB); a static bracket loses 0.9 dB at 1e-3 but nothing at 1e-4.
     pub prior_weight: f64,
+    /// Gradient prior weight of the latent solves inside the loop (on the crop), same units
+    /// as `prior_weight`. Default 1e-5: the kernel step needs a sharp E.
+    pub loop_prior_weight: f64,
     /// Conjugate-gradient iterations of each latent solve on the crop, 1..=500. Default 25.
     pub latent_iterations: usize,
     /// Conjugate-gradient iterations of the final full-resolution solve, 1..=500. Default 40.
@@ -82,12 +102,15 @@ pub struct DeblurParams {
     pub kernel_regularisation: f64,
     /// Kernel taps below this fraction of the largest are dropped, `[0, 1)`. Default 0.05.
     pub kernel_threshold: f64,
+    /// A kernel estimate replaces the delta only if it leaves less than this fraction of the
+    /// delta's data residual (gradient domain, on the crop), `(0, 1]`; 1 disables the test.
+    /// Default 0.8.
+    pub blur_evidence: f64,
     /// Side of the square crop the kernels are estimated on, pixels (>= 4 kernel sizes;
     /// clamped to the image). Default 384.
     pub crop_size: usize,
-    /// Precondition the latent conjugate gradients with the Fourier-diagonal solve. Default
-    /// true.
-    pub precondition: bool,
+    /// Preconditioner of the latent conjugate gradients. Default [`Preconditioner::Diagonal`].
+    pub precondition: Preconditioner,
     /// Shot-noise variance per unit of full-scale signal (`1 / full well`) of the data
     /// weights' noise model. Default 1/6000.
     pub noise_shot: f64,
@@ -116,14 +139,16 @@ impl Default for DeblurParams {
             kernel_size: 31,
             max_iterations: 6,
             tolerance: 0.01,
-            prior_weight: 0.02,
+            prior_weight: 1e-4,
+            loop_prior_weight: 1e-5,
             latent_iterations: 25,
             final_iterations: 40,
             kernel_iterations: 30,
             kernel_regularisation: 1e-3,
             kernel_threshold: 0.05,
+            blur_evidence: 0.8,
             crop_size: 384,
-            precondition: true,
+            precondition: Preconditioner::Diagonal,
             noise_shot: NoiseModel::default().shot,
             noise_read: NoiseModel::default().read,
             paper_lambda1: 5.0,
@@ -172,16 +197,24 @@ impl DeblurParams {
                 self.tolerance
             ));
         }
-        if !(self.prior_weight.is_finite() && self.prior_weight > 0.0) {
-            return bad(format!(
-                "invalid prior weight {} (expected > 0)",
-                self.prior_weight
-            ));
+        for (name, v) in [
+            ("prior weight", self.prior_weight),
+            ("loop prior weight", self.loop_prior_weight),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(format!("invalid {name} {v} (expected > 0)"));
+            }
         }
         if !(self.kernel_regularisation.is_finite() && self.kernel_regularisation >= 0.0) {
             return bad(format!(
                 "invalid kernel regularisation {} (expected >= 0)",
                 self.kernel_regularisation
+            ));
+        }
+        if !(self.blur_evidence > 0.0 && self.blur_evidence <= 1.0) {
+            return bad(format!(
+                "invalid blur evidence {} (expected 0 < b <= 1)",
+                self.blur_evidence
             ));
         }
         if !(0.0..1.0).contains(&self.kernel_threshold) {
@@ -678,26 +711,51 @@ fn kernel_rel_change(a: &Kernel, b: &Kernel) -> f64 {
 // Method::Default
 
 /// The latent system's auxiliary terms on a window: prior weights `Omega` (the data precision
-/// `sum_i W_i`, box-smoothed over the kernel radius, floored) and the weak pull towards the
+/// `sum_i W_i`; where it is 0, the mean of the measured pixels within the kernel radius) and the weak pull towards the
 /// merge where nothing is measured.
-fn prior_terms(obs: &Observations, gw: usize, gh: usize, r: usize) -> (Vec<f32>, Vec<f32>) {
+fn prior_terms(obs: &Observations, gw: usize, gh: usize, r: usize) -> ([Vec<f32>; 2], Vec<f32>) {
     let mut p = vec![0.0f32; gw * gh];
     for wi in &obs.w {
         for (a, &b) in p.iter_mut().zip(wi) {
             *a += b;
         }
     }
-    let omega: Vec<f32> = box_blur(&p, gw, gh, r.max(1))
+    // where nothing is measured, the mean precision of the measured pixels nearby (a box
+    // blur of the precision itself would spread the huge weights of dark pixels into bright
+    // neighbours and over-smooth them)
+    let ind: Vec<f32> = p.iter().map(|&v| (v > 0.0) as u8 as f32).collect();
+    let (bp, bi) = (
+        box_blur(&p, gw, gh, r.max(1)),
+        box_blur(&ind, gw, gh, r.max(1)),
+    );
+    let omega: Vec<f32> = p
         .iter()
-        .map(|&v| v.max(0.02))
+        .zip(bp.iter().zip(&bi))
+        .map(|(&v, (&s, &c))| {
+            if v > 0.0 {
+                v
+            } else if c > 1e-3 {
+                (s / c).max(0.02)
+            } else {
+                0.02
+            }
+        })
         .collect();
-    // pull strength: 1e-3 of the mean precision where no frame measures the pixel (all
+    // a gradient's weight is the smaller precision of its two pixels: a dark pixel's huge
+    // precision must not pull its bright neighbour across an edge
+    let ox: Vec<f32> = (0..gw * gh)
+        .map(|i| omega[i].min(omega[(i / gw) * gw + (i % gw + 1) % gw]))
+        .collect();
+    let oy: Vec<f32> = (0..gw * gh)
+        .map(|i| omega[i].min(omega[(i + gw) % (gw * gh)]))
+        .collect();
+    // pull strength: a tenth of the nearby precision where no frame measures the pixel (all
     // clipped, or the padding), nothing elsewhere
     let mu: Vec<f32> = p
         .iter()
         .map(|&v| if v > 0.0 { 0.0 } else { 1e-3 })
         .collect();
-    (omega, mu)
+    ([ox, oy], mu)
 }
 
 struct CropState {
@@ -756,48 +814,102 @@ fn default_method(
         iterations: params.kernel_iterations,
         threshold: params.kernel_threshold,
     };
+    // frames by exposure, short to long
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| input.exposures[a].total_cmp(&input.exposures[b]));
+    let _ = shortest;
+    let latent_crop = |active: &[usize], kernels: &[Kernel], e: &mut Vec<f32>| -> f64 {
+        let kspec: Vec<Vec<_>> = active
+            .iter()
+            .map(|&i| {
+                crop.fft
+                    .kernel_spectrum(kernels[i].data(), kernels[i].size())
+            })
+            .collect();
+        let sys = latent::WeightedSystem {
+            fft: &crop.fft,
+            b: active.iter().map(|&i| crop.obs.b[i].as_slice()).collect(),
+            w: active.iter().map(|&i| crop.obs.w[i].as_slice()).collect(),
+            k: kspec.iter().map(|v| v.as_slice()).collect(),
+            lambda: params.loop_prior_weight as f32,
+            omega: [&omega[0], &omega[1]],
+            mu: &mu,
+            fill: &fill,
+        };
+        latent::solve_weighted(&sys, e, params.latent_iterations, 1e-4, params.precondition);
+        sys.data_energy(e) / (gw * gh) as f64
+    };
+    let estimate = |i: usize, sharp: &[f32], sharp_ok: &[f32], init: &Kernel| -> Kernel {
+        let valid: Vec<f32> = crop.obs.w[i]
+            .iter()
+            .zip(&crop.inside)
+            .map(|(&v, &ins)| ((v > 0.0) && ins > 0.0) as u8 as f32)
+            .collect();
+        let (sg, _) = gradients(sharp, &crop.inside, gw, gh);
+        let (bg, bm) = gradients(&crop.obs.b[i], &valid, gw, gh);
+        let mask: [Vec<f32>; 2] =
+            [0, 1].map(|d| bm[d].iter().zip(sharp_ok).map(|(a, b)| a * b).collect());
+        let est = kernel::estimate_gradients(
+            &crop.fft,
+            [&sg[0], &sg[1]],
+            [&bg[0], &bg[1]],
+            [&mask[0], &mask[1]],
+            init,
+            &kparams,
+        );
+        // no-blur test: a frame whose estimate explains little more than the delta does is
+        // taken as sharp (fitting noise with size^2 taps lowers the residual a few percent)
+        if est.residual > params.blur_evidence * est.delta_residual {
+            Kernel::delta(init.size())
+        } else {
+            est.kernel
+        }
+    };
+    let inside_ok = erode(&crop.inside, gw, gh, r + 1);
+    // Required fraction of a kernel footprint measured by the shorter frames for an equation
+    // of the first pass. Measured on the synthetic bracket: 0.9 leaves too few equations for
+    // the short frames, and 0 and 0.5 score the same, so 0.5.
+    let footprint: f32 = 0.5;
     for it in 0..params.max_iterations {
         let t0 = Instant::now();
         let old_kernels = kernels.clone();
-        // sharp estimate: the shortest frame first (least blurred), then the current E
-        let (sharp, sharp_valid): (Vec<f32>, Vec<f32>) = if it == 0 {
-            let valid: Vec<f32> = crop.obs.w[shortest]
-                .iter()
-                .map(|&v| (v > 0.0) as u8 as f32)
-                .collect();
-            (crop.obs.b[shortest].clone(), valid)
-        } else {
-            (e.clone(), crop.inside.clone())
-        };
-        let (sg, _) = gradients(&sharp, &sharp_valid, gw, gh);
-        let sharp_ok = erode(&sharp_valid, gw, gh, r + 1);
-        for i in 0..n {
-            if it == 0 && i == shortest {
-                continue;
+        if it == 0 {
+            // the short frames are the least blurred: the shortest frame's kernel stays the
+            // delta, and each longer frame's kernel is estimated against the sharp estimate
+            // made of the frames shorter than it (their kernels already known), on the pixels
+            // where those frames measure 90% of the kernel's footprint (elsewhere the sharp
+            // estimate is the merge, made of the long frames themselves, which would pull their
+            // kernels to the delta)
+            for j in 1..n {
+                let active = &order[..j];
+                let mut sharp = fill.clone();
+                latent_crop(active, &kernels, &mut sharp);
+                let mut sum_w = vec![0.0f32; gw * gh];
+                for &i in active {
+                    for (a, &w) in sum_w.iter_mut().zip(&crop.obs.w[i]) {
+                        *a += w;
+                    }
+                }
+                let measured: Vec<f32> = sum_w
+                    .iter()
+                    .zip(&crop.inside)
+                    .map(|(&w, &ins)| (ins > 0.0 && w > 0.0) as u8 as f32)
+                    .collect();
+                let frac = box_blur(&measured, gw, gh, r);
+                let ok: Vec<f32> = inside_ok
+                    .iter()
+                    .zip(&frac)
+                    .map(|(&o, &f)| if f >= footprint { o } else { 0.0 })
+                    .collect();
+                let i = order[j];
+                kernels[i] = estimate(i, &sharp, &ok, &kernels[i]);
             }
-            let valid: Vec<f32> = crop.obs.w[i]
-                .iter()
-                .zip(&crop.inside)
-                .map(|(&v, &ins)| ((v > 0.0) && ins > 0.0) as u8 as f32)
-                .collect();
-            let (bg, bm) = gradients(&crop.obs.b[i], &valid, gw, gh);
-            let mask: [Vec<f32>; 2] = [
-                bm[0].iter().zip(&sharp_ok).map(|(a, b)| a * b).collect(),
-                bm[1].iter().zip(&sharp_ok).map(|(a, b)| a * b).collect(),
-            ];
-            let mask_sum: Vec<f32> = mask[0]
-                .iter()
-                .zip(&mask[1])
-                .map(|(a, b)| 0.5 * (a + b))
-                .collect();
-            kernels[i] = kernel::estimate_gradients(
-                &crop.fft,
-                [&sg[0], &sg[1]],
-                [&bg[0], &bg[1]],
-                &mask_sum,
-                &kernels[i],
-                &kparams,
-            );
+        } else {
+            // the shortest frame's kernel stays the delta: it anchors E's geometry and
+            // sharpness (re-estimating it lets blur leak from the long frames into it)
+            for &i in &order[1..] {
+                kernels[i] = estimate(i, &e, &inside_ok, &kernels[i]);
+            }
         }
         // re-centre together: the mean centroid to the centre, E shifted to match
         let (mut mx, mut my) = (0.0, 0.0);
@@ -817,30 +929,9 @@ fn default_method(
             // K' = K shifted by s, so E' = E shifted by -s keeps K' * E' = K * E
             e = roll(&e, gw, gh, -sx, -sy);
         }
-        // latent step on the crop
-        let kspec: Vec<Vec<_>> = kernels
-            .iter()
-            .map(|k| crop.fft.kernel_spectrum(k.data(), ks))
-            .collect();
-        let sys = latent::WeightedSystem {
-            fft: &crop.fft,
-            b: crop.obs.b.iter().map(|v| v.as_slice()).collect(),
-            w: crop.obs.w.iter().map(|v| v.as_slice()).collect(),
-            k: kspec.iter().map(|v| v.as_slice()).collect(),
-            lambda: params.prior_weight as f32,
-            omega: [&omega, &omega],
-            mu: &mu,
-            fill: &fill,
-        };
+        // latent step on the crop, every frame
         let e_old = e.clone();
-        latent::solve_weighted(
-            &sys,
-            &mut e,
-            params.latent_iterations,
-            1e-4,
-            params.precondition,
-        );
-        let energy = sys.data_energy(&e) / (gw * gh) as f64;
+        let energy = latent_crop(&order, &kernels, &mut e);
         let kernel_change = kernels
             .iter()
             .zip(&old_kernels)
@@ -864,17 +955,69 @@ fn default_method(
 
     // ---- final full-resolution solve, every channel ----
     let t0 = Instant::now();
+    let (radiance, final_energy, final_change) =
+        solve_full(input, &kernels, params, &tables, &scales);
+    records.push(IterationRecord {
+        energy: final_energy,
+        kernel_change: 0.0,
+        radiance_change: final_change,
+        ms: t0.elapsed().as_secs_f64() * 1e3,
+    });
+    Ok(DeblurOutput {
+        radiance,
+        kernels,
+        curve: input.curve.clone(),
+        iterations: records,
+    })
+}
+
+/// The latent step alone at full resolution (non-blind deconvolution): the sharp radiance of
+/// every channel given one kernel per frame, with [`Method::Default`]'s weighted data term,
+/// prior and conjugate gradients (`params.final_iterations` steps from the initial merge).
+pub fn deconvolve(input: &DeblurInput, kernels: &[Kernel], params: &DeblurParams) -> Result<Image> {
+    params.validate()?;
+    check_input(input)?;
+    if kernels.len() != input.frames.len() {
+        return Err(Error::InvalidParameter(format!(
+            "{} kernels for {} frames (expected one per frame)",
+            kernels.len(),
+            input.frames.len()
+        )));
+    }
+    let noise = NoiseModel {
+        shot: params.noise_shot,
+        read: params.noise_read,
+    };
+    let tables = weight_tables(input.curve, &noise);
+    let scales: Vec<f32> = input.initial.channels.iter().map(percentile99).collect();
+    Ok(solve_full(input, kernels, params, &tables, &scales).0)
+}
+
+/// Full-resolution weighted solve of every channel; returns the radiance, the green data
+/// energy and the relative change from the initial merge.
+fn solve_full(
+    input: &DeblurInput,
+    kernels: &[Kernel],
+    params: &DeblurParams,
+    tables: &[[f32; 256]],
+    scales: &[f32],
+) -> (Image, f64, f64) {
+    let (w, h) = (input.initial.width(), input.initial.height());
+    let nc = input.initial.n_channels();
+    let gc = if nc >= 3 { 1 } else { 0 };
+    let ks = kernels.iter().map(|k| k.size()).max().unwrap_or(1);
+    let r = ks / 2;
     let fwin = Window::around(0, 0, w, h, r + 2);
     let ffft = Fft2::new(fwin.gw, fwin.gh);
     let kspec: Vec<Vec<_>> = kernels
         .iter()
-        .map(|k| ffft.kernel_spectrum(k.data(), ks))
+        .map(|k| ffft.kernel_spectrum(k.data(), k.size()))
         .collect();
     let mut channels = Vec::with_capacity(nc);
     let mut final_energy = 0.0;
     let mut final_change = 0.0;
     for c in 0..nc {
-        let (obs, _) = observations(input, &tables, c, scales[c], &fwin, None);
+        let (obs, _) = observations(input, tables, c, scales[c], &fwin, None);
         let (omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r);
         let fill =
             fwin.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y) / scales[c]);
@@ -885,7 +1028,7 @@ fn default_method(
             w: obs.w.iter().map(|v| v.as_slice()).collect(),
             k: kspec.iter().map(|v| v.as_slice()).collect(),
             lambda: params.prior_weight as f32,
-            omega: [&omega, &omega],
+            omega: [&omega[0], &omega[1]],
             mu: &mu,
             fill: &fill,
         };
@@ -908,18 +1051,7 @@ fn default_method(
         });
         channels.push(plane);
     }
-    records.push(IterationRecord {
-        energy: final_energy,
-        kernel_change: 0.0,
-        radiance_change: final_change,
-        ms: t0.elapsed().as_secs_f64() * 1e3,
-    });
-    Ok(DeblurOutput {
-        radiance: Image::from_planes(channels),
-        kernels,
-        curve: input.curve.clone(),
-        iterations: records,
-    })
+    (Image::from_planes(channels), final_energy, final_change)
 }
 
 // ---------------------------------------------------------------------------------------
