@@ -6,6 +6,7 @@ pub mod extras;
 pub mod font;
 pub mod html;
 mod merge;
+pub mod metadata;
 pub mod params;
 pub mod plots;
 pub mod progress;

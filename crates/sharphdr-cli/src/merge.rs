@@ -262,6 +262,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
         response: settings.response.clone(),
     };
     let times_s: Vec<f64> = bracket.frames().iter().map(|f| f.time.0).collect();
+    let exifs: Vec<Option<sharphdr::ExifInfo>> =
+        bracket.frames().iter().map(|f| f.exif.clone()).collect();
     let mut rec = sharphdr::reconstruct(bracket, &params, &mut rep.callback())?;
 
     let t0 = Instant::now();
@@ -310,6 +312,21 @@ pub fn run(a: Args) -> Result<(), Failure> {
         let t0 = Instant::now();
         let rgb = sharphdr::tonemap::preview(&rec.radiance);
         io::write_ldr(p, rec.radiance.width(), rec.radiance.height(), &rgb)?;
+        let ex = exifs
+            .get(rec.reference)
+            .cloned()
+            .flatten()
+            .unwrap_or_default();
+        let block = crate::metadata::ExifBlock {
+            make: ex.make,
+            model: ex.model,
+            lens: ex.lens,
+            datetime: ex.datetime,
+            description: Some(crate::metadata::describe(&times_s)),
+            software: Some(format!("sharphdr {}", env!("CARGO_PKG_VERSION"))),
+            ..Default::default()
+        };
+        crate::metadata::embed_file(p, &block)?;
         rec.timings
             .push(("preview", t0.elapsed().as_secs_f64() * 1e3));
     }
