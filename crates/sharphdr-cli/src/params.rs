@@ -260,6 +260,18 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
         "gradient prior weight on E relative to the data precision",
     ),
     (
+        "deblur.loop_prior_weight",
+        "dimensionless",
+        "> 0",
+        "gradient prior weight of the latent solves inside the loop (on the crop)",
+    ),
+    (
+        "deblur.blur_evidence",
+        "fraction of the delta kernel's residual",
+        "(0, 1]; 1 disables the test",
+        "a kernel estimate replaces the delta only if it leaves less residual than this",
+    ),
+    (
         "deblur.latent_iterations",
         "CG iterations",
         "1..=500",
