@@ -122,7 +122,7 @@ fn preview_and_exr_carry_camera_and_exposure_metadata() {
         let times = attrs
             .other
             .iter()
-            .find(|(k, _)| k.to_string() == "exposureTimes")
+            .find(|(k, _)| *k == "exposureTimes")
             .map(|(_, v)| format!("{v:?}"))
             .expect("exposureTimes attribute");
         for t in ["0.001953125", "0.0078125", "0.03125"] {
