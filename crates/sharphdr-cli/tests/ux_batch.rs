@@ -147,3 +147,63 @@ fn fixed_groups_with_times_for_pngs_and_memory_limit() {
     let o = batch(&inp, &out2, &["--group", "2", "--times", "1/4,1,4"]);
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
 }
+
+/// The binary's EXIF writer, used here to make frames with capture times.
+#[allow(dead_code)]
+#[path = "../src/metadata.rs"]
+mod metadata;
+
+/// A JPEG with DateTimeOriginal `date` and ExposureTime `t`.
+fn dated_jpeg(p: &Path, t: f64, date: &str) {
+    use image::ImageEncoder;
+    let mut jpg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpg, 95)
+        .write_image(
+            &frame_rgb(64, 48, t, 0.0),
+            64,
+            48,
+            image::ExtendedColorType::Rgb8,
+        )
+        .unwrap();
+    let block = metadata::ExifBlock {
+        datetime: Some(date.into()),
+        exposure_time: Some(t),
+        ..Default::default()
+    };
+    std::fs::write(p, metadata::embed_jpeg(&jpg, &block.to_tiff()).unwrap()).unwrap();
+}
+
+#[test]
+fn capture_time_orders_and_splits_brackets() {
+    let d = tempfile::tempdir().unwrap();
+    let inp = d.path().join("in");
+    std::fs::create_dir(&inp).unwrap();
+    // bracket 1 (names sort last, taken first), then 30 s later bracket 2 with exposures that
+    // do not repeat bracket 1's: only the time gap separates them
+    dated_jpeg(&inp.join("z0.jpg"), 0.25, "2024:01:02 10:00:00");
+    dated_jpeg(&inp.join("z1.jpg"), 1.0, "2024:01:02 10:00:00");
+    dated_jpeg(&inp.join("z2.jpg"), 4.0, "2024:01:02 10:00:01");
+    dated_jpeg(&inp.join("a0.jpg"), 0.5, "2024:01:02 10:00:30");
+    dated_jpeg(&inp.join("a1.jpg"), 2.0, "2024:01:02 10:00:31");
+    let out = d.path().join("out");
+    let o = batch(&inp, &out, &[]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(
+        t.contains("ok       z0.exr  (3 frames: z0.jpg z1.jpg z2.jpg)"),
+        "{t}"
+    );
+    assert!(
+        t.contains("ok       a0.exr  (2 frames: a0.jpg a1.jpg)"),
+        "{t}"
+    );
+    // a gap allowance above 30 s makes it one bracket of 5, in capture order
+    let out2 = d.path().join("out2");
+    let o = batch(&inp, &out2, &["--gap", "60"]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(
+        t.contains("ok       z0.exr  (5 frames: z0.jpg z1.jpg z2.jpg a0.jpg a1.jpg)"),
+        "{t}"
+    );
+}
