@@ -47,7 +47,7 @@ fn scene(factor: usize) -> Image {
     let mut planes = vec![Plane::<f32>::new(w, h); 3];
     for y in 0..h {
         for x in 0..w {
-            for c in 0..3 {
+            for (c, plane) in planes.iter_mut().enumerate() {
                 let mut s = 0.0f32;
                 for v in 0..factor {
                     for u in 0..factor {
@@ -55,7 +55,7 @@ fn scene(factor: usize) -> Image {
                         s += p.0[c].max(0.0);
                     }
                 }
-                planes[c].set(x, y, s / (factor * factor) as f32);
+                plane.set(x, y, s / (factor * factor) as f32);
             }
         }
     }
@@ -256,8 +256,8 @@ fn end_to_end_sharpens_a_blurred_bracket() {
     }
     // measured 0.99 / 0.99 / 0.90 for frames 1-3 (Levin 5, 3, 2); 0.85 leaves room for
     // seeds and rounding but fails any estimate that drifted towards the delta (NCC 0.42-0.47)
-    for i in 1..4 {
-        assert!(nccs[i] >= 0.85, "frame {i} kernel ncc {}", nccs[i]);
+    for (i, &ncc) in nccs.iter().enumerate().take(4).skip(1) {
+        assert!(ncc >= 0.85, "frame {i} kernel ncc {ncc}");
     }
     // measured: merge 21.9 dB / 1.00 stops, deblurred 30.1 dB / 0.70 stops (the non-blind
     // solve with the true kernels reaches 32.3 dB); +5 dB and -0.2 stops are well clear of

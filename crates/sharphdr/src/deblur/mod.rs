@@ -84,7 +84,7 @@ pub struct DeblurParams {
     /// Default 0.01.
     pub tolerance: f64,
     /// Gradient prior weight on E relative to the local data precision (dimensionless,
-    /// > 0), used by the final full-resolution solve. Default 1e-4, measured on the
+    /// positive), used by the final full-resolution solve. Default 1e-4, measured on the
     /// synthetic StillLife bracket (tests/deblur.rs): non-blind PSNR-mu is flat from 1e-6 to
     /// 3e-3 (32.3-32.9 dB); a static bracket loses 0.9 dB at 1e-3 but nothing at 1e-4.
     pub prior_weight: f64,
@@ -175,7 +175,7 @@ impl DeblurParams {
     /// Checks every field's range; the error names the field, the value and the range.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::InvalidParameter(m));
-        if self.kernel_size % 2 == 0 || !(3..=101).contains(&self.kernel_size) {
+        if self.kernel_size.is_multiple_of(2) || !(3..=101).contains(&self.kernel_size) {
             return bad(format!(
                 "invalid kernel size {} (expected an odd number 3..=101)",
                 self.kernel_size
@@ -1016,8 +1016,8 @@ fn solve_full(
     let mut channels = Vec::with_capacity(nc);
     let mut final_energy = 0.0;
     let mut final_change = 0.0;
-    for c in 0..nc {
-        let (obs, _) = observations(input, tables, c, scales[c], &fwin, None);
+    for (c, &scale) in scales.iter().enumerate().take(nc) {
+        let (obs, _) = observations(input, tables, c, scale, &fwin, None);
         let (omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r);
         let fill =
             fwin.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y) / scales[c]);
