@@ -49,12 +49,13 @@ pub struct Args {
     /// Write 32-bit float EXR instead of half.
     #[arg(long)]
     pub float: bool,
-    /// Keep the classic (non-deblurred) result.
+    /// Keep the classic (non-deblurred) result (the default at present; overrides --method).
     #[arg(long = "no-deblur")]
     pub no_deblur: bool,
-    /// Deblurring method: `default` (weighted, gradient-domain, works on real brackets) or
-    /// `paper` (Lu et al. 2009 as written, for reference; also sets deblur.max_iterations to
-    /// 12). Default: `default` (or the value from --params).
+    /// Run the joint deblurring (experimental: on the evaluation brackets it does not yet beat
+    /// the classic merge) with this method: `default` (weighted, gradient-domain) or `paper`
+    /// (Lu et al. 2009 as written, for reference; also sets deblur.max_iterations to 12).
+    /// Without it the result is the classic merge.
     #[arg(long, value_enum)]
     pub method: Option<MethodArg>,
     /// Side of the blur kernels in pixels (odd, 3..=101, smaller than the image). Default 31
@@ -176,6 +177,12 @@ pub fn run(a: Args) -> Result<(), Failure> {
         settings.response.seed = seed;
         settings.deblur.seed = seed;
     }
+    if a.method.is_some() {
+        settings.stages.deblur = true;
+    }
+    if a.no_deblur {
+        settings.stages.deblur = false;
+    }
     match a.method {
         Some(MethodArg::Paper) => {
             let paper = sharphdr::deblur::DeblurParams::paper();
@@ -190,12 +197,11 @@ pub fn run(a: Args) -> Result<(), Failure> {
     if let Some(k) = a.kernel_size {
         settings.deblur.kernel_size = k;
     }
-    if settings.stages.deblur {
-        settings
-            .deblur
-            .validate()
-            .map_err(|e| usage(format!("deblur parameters: {e}")))?;
-    }
+    // checked even when deblurring is off: a bad value in a parameter file is a usage error
+    settings
+        .deblur
+        .validate()
+        .map_err(|e| usage(format!("deblur parameters: {e}")))?;
     let settings = settings;
     let kernel_size = settings.deblur.kernel_size;
     if let Some(d) = &a.kernels {

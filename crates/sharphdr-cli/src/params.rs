@@ -17,7 +17,8 @@ use std::path::{Path, PathBuf};
 pub struct Stages {
     /// Align the frames (false for tripod brackets). Default true.
     pub align: bool,
-    /// Run the joint deblurring after the merge (false: the classic result). Default true.
+    /// Run the joint deblurring after the merge (false: the classic result). Default false
+    /// (experimental; `--method` turns it on).
     pub deblur: bool,
 }
 
@@ -50,7 +51,9 @@ impl Settings {
         let mut s = Settings {
             stages: Stages {
                 align: true,
-                deblur: true,
+                // Opt-in until the joint deblurring beats the classic merge on the evaluation
+                // brackets (issue 3): `--method default|paper` turns it on.
+                deblur: false,
             },
             align: AlignParams::default(),
             response: ResponseParams::default(),
@@ -185,7 +188,7 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
         "stages.deblur",
         "bool",
         "true|false",
-        "run the joint deblurring (--no-deblur sets false)",
+        "run the joint deblurring (experimental; --method sets true, --no-deblur false)",
     ),
     (
         "align.max_shift_px",

@@ -202,7 +202,7 @@ fn help_documents_every_parameter_with_unit_default_and_range() {
         " [pixels; 0..=1024]",
         "response.smoothness = ",
         " [dimensionless; 0..=1e6]",
-        "stages.deblur = true",
+        "stages.deblur = false",
         "--preset",
     ] {
         assert!(h.contains(needle), "--help lacks {needle:?}:\n{h}");
