@@ -784,9 +784,9 @@ mod tests {
     fn trusted_map_colours_and_legend() {
         let t = Plane::from_fn(300, 100, |x, _| (x / 100) as u8);
         let c = trusted_map(&t, &[0.01, 0.1, 1.0], 1200);
-        for f in 0..3 {
+        for (f, &colour) in PALETTE.iter().enumerate().take(3) {
             // each third takes a third of the map
-            assert_eq!(count(&c, PALETTE[f]), 100 * 100 + 100, "frame {f}"); // + legend swatch (10x10)
+            assert_eq!(count(&c, colour), 100 * 100 + 100, "frame {f}"); // + legend swatch (10x10)
         }
         let big = Plane::from_fn(3000, 100, |_, _| 0u8);
         assert!(trusted_map(&big, &[1.0, 2.0], 1200).width <= 1220);

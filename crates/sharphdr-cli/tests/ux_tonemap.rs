@@ -257,7 +257,7 @@ fn timings_table_and_no_bars_when_stderr_is_not_a_terminal() {
 fn read_exr_image_crate(path: &str) -> Image {
     let img = image::open(path).unwrap().into_rgb32f();
     let (w, h) = (img.width() as usize, img.height() as usize);
-    let mut ch = vec![Vec::with_capacity(w * h); 3];
+    let mut ch: Vec<Vec<f32>> = (0..3).map(|_| Vec::with_capacity(w * h)).collect();
     for p in img.pixels() {
         for (c, v) in ch.iter_mut().zip(p.0) {
             c.push(v);
