@@ -136,6 +136,23 @@ pub(crate) fn check_inputs(frames: &[Image], valid: &[Plane<u8>], exposures: &[f
     Ok(())
 }
 
+/// Half-width (codes) of the running mean applied after the monotone fit.
+const SMOOTH_RADIUS: usize = 2;
+
+/// A running mean over `2 r + 1` codes (the window shrinks symmetrically at the ends, so codes
+/// 0 and 255 keep their values). It removes the flat steps that the monotone fit leaves where
+/// the unconstrained solution wiggled (a flat step maps a range of codes to one radiance:
+/// banding), and keeps the curve non-decreasing: a mean of a shifted non-decreasing sequence
+/// is non-decreasing.
+pub(crate) fn smooth_monotone(g: &mut [f64; 256], r: usize) {
+    let src = *g;
+    for (z, v) in g.iter_mut().enumerate() {
+        let k = r.min(z).min(255 - z);
+        let s: f64 = src[z - k..=z + k].iter().sum();
+        *v = s / (2 * k + 1) as f64;
+    }
+}
+
 /// Makes `g` non-decreasing by pool-adjacent-violators (the least-squares monotone fit, so a
 /// correct curve is untouched and a noisy wiggle is flattened only where it decreases).
 pub(crate) fn make_monotone(g: &mut [f64; 256]) {
@@ -243,6 +260,7 @@ pub fn recover(
             e => e,
         })?;
         make_monotone(&mut g);
+        smooth_monotone(&mut g, SMOOTH_RADIUS);
         curves.push(g);
         counts.push(count);
     }
