@@ -2,6 +2,9 @@
 //! loaded in headless Chromium (every image decoded, a screenshot taken). Skips, saying why,
 //! while `merge` lacks the flags or where Chromium is not installed.
 
+mod common;
+use common::write_bracket;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -14,29 +17,6 @@ fn run(args: &[&str]) -> Output {
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
-}
-
-/// A small synthetic bracket (smooth field + texture, gamma 2.2), as PNGs.
-fn write_bracket(dir: &Path, times: &[f64], w: u32, h: u32) -> Vec<PathBuf> {
-    times
-        .iter()
-        .enumerate()
-        .map(|(i, &t)| {
-            let img = image::RgbImage::from_fn(w, h, |x, y| {
-                let e = 0.02
-                    * (1.0 + 30.0 * (x as f64 / w as f64))
-                    * (1.2 + ((x as f64 * 0.7).sin() * (y as f64 * 0.45).cos()));
-                let px = |k: f64| {
-                    let v = (e * k * t * 8.0).clamp(0.0, 1.0).powf(1.0 / 2.2);
-                    (v * 255.0).round() as u8
-                };
-                image::Rgb([px(0.9), px(1.0), px(0.8)])
-            });
-            let p = dir.join(format!("f{i}.png"));
-            img.save(&p).unwrap();
-            p
-        })
-        .collect()
 }
 
 fn merge_has_report_flags() -> bool {
