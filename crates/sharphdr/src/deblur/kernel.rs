@@ -3,7 +3,7 @@
 //! Two estimators:
 //! - [`landweber_fourier`]: the paper's Tikhonov-regularised Landweber update in the Fourier
 //!   domain (section 3.3), unweighted, on intensities.
-//! - [`estimate_gradients`]: the default. Weighted least squares on image gradients,
+//! - `estimate_gradients`: the default. Weighted least squares on image gradients,
 //!   `min_k sum_d sum_x m(x) ((k * dS_d)(x) - dB_d(x))^2 + gamma ||k||^2` over a
 //!   `size x size` support, by conjugate gradients with FFT convolutions; `m` is zero at
 //!   clipped, invalid and padded pixels. Then negatives are clipped, small taps dropped and the

@@ -1,13 +1,13 @@
 //! The latent step: the sharp radiance `E` of one channel with the kernels fixed.
 //!
-//! - [`solve_weighted`] (default): `min_E sum_i || sqrt(W_i) (K_i * E - B_i) ||^2
+//! - `solve_weighted` (default): `min_E sum_i || sqrt(W_i) (K_i * E - B_i) ||^2
 //!   + lambda sum_x Omega(x) |grad E(x)|^2 + sum_x mu(x) (E(x) - F(x))^2` by conjugate
 //!   gradients with FFT convolutions, optionally preconditioned by the Fourier-diagonal solve
 //!   with the weights replaced by their means. `W_i` is zero at clipped, invalid and padded
 //!   pixels, so the circular FFT never couples the borders. `Omega` carries the per-pixel data
 //!   precision (so `lambda` is dimensionless) times optional IRLS weights of a sparse prior;
 //!   `mu` is a weak pull to the merge `F` where no frame measures the pixel.
-//! - [`landweber_fourier`]: the paper's unweighted Tikhonov-Landweber update (section 3.4).
+//! - `landweber_fourier`: the paper's unweighted Tikhonov-Landweber update (section 3.4).
 
 use crate::fft::{multiply, Fft2, C32};
 use rayon::prelude::*;

@@ -7,7 +7,7 @@
 //!        + anchor * g(128)^2
 //! ```
 //!
-//! with `w` the [`hat`](super::weights::hat) weight (zero at 0 and 255), `g''(z) = g(z-1) -
+//! with `w` the [`hat`](super::weights::hat()) weight (zero at 0 and 255), `g''(z) = g(z-1) -
 //! 2 g(z) + g(z+1)` and `s = (sum of data weights) / 256` so that `lambda` is dimensionless
 //! (relative to the average data weight per code). The smoothness is not weighted, so codes
 //! with no data are extrapolated linearly in log exposure (`g'' = 0`).

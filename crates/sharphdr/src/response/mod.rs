@@ -187,7 +187,7 @@ pub(crate) fn make_monotone(g: &mut [f64; 256]) {
 ///
 /// Per channel: Debevec & Malik's least squares ([`debevec1997`]) with hat weights (zero at 0
 /// and 255), smoothness `params.smoothness` on g'', fractional (16-bit) codes rounded to the
-/// nearest of the 256 bins; then made monotone ([`make_monotone`]) and, for RGB, balanced
+/// nearest of the 256 bins; then made monotone (pool-adjacent-violators, then a 5-code running mean) and, for RGB, balanced
 /// against green ([`ColourBalance`]). Green (or the only channel) has `g(128) = 0`.
 ///
 /// Errors: inconsistent inputs ([`Error::InvalidParameter`], [`Error::Bracket`]), fewer than
