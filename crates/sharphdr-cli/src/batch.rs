@@ -1,5 +1,5 @@
 //! `sharphdr batch DIR -o OUTDIR`: finds the brackets in a folder of photos, merges each
-//! (OUTDIR/<first frame stem>.exr + .jpg preview + .params.toml), keeps going past a bad
+//! (`OUTDIR/<first frame stem>.exr` + `.jpg` preview + `.params.toml`), keeps going past a bad
 //! bracket, prints a summary, and skips brackets whose outputs are already complete.
 use crate::{usage, Failure};
 use clap::Parser;
@@ -13,7 +13,7 @@ pub struct Args {
     /// Folder of photos (.jpg, .jpeg, .png, .tif, .tiff; not searched recursively). They are
     /// sorted by EXIF DateTimeOriginal (else DateTime), then by name.
     pub dir: PathBuf,
-    /// Output folder (created if missing): <first frame stem>.exr, .jpg (preview) and
+    /// Output folder (created if missing): `<first frame stem>.exr`, `.jpg` (preview) and
     /// .params.toml per bracket.
     #[arg(short, long, value_name = "OUTDIR")]
     pub output: PathBuf,

@@ -70,7 +70,7 @@ pub struct Args {
     /// TOML parameter file loaded on top of --preset (see --help for every key).
     #[arg(long, value_name = "FILE.toml", long_help = crate::params::help_text())]
     pub params: Option<PathBuf>,
-    /// Write the estimated kernels here: kernel-<i>.png (scaled to the maximum, enlarged) and
+    /// Write the estimated kernels here: `kernel-<i>.png` (scaled to the maximum, enlarged) and
     /// kernels.json (raw values, size, centroid).
     #[arg(long)]
     pub kernels: Option<PathBuf>,
