@@ -268,15 +268,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         }
         (g, n) => g.or(n),
     };
-    if let Some(t) = a.threads {
-        if t == 0 {
-            return Err(usage("--threads 0: expected at least 1"));
-        }
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build_global()
-            .map_err(|e| usage(format!("--threads {t}: {e}")))?;
-    }
+    crate::init_threads(a.threads)?;
     std::fs::create_dir_all(&a.output)
         .map_err(|e| Failure::from(sharphdr::Error::io(&a.output, e)))?;
     let photos = scan(&a.dir)?;

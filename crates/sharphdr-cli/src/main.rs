@@ -74,6 +74,21 @@ pub fn usage(msg: impl Into<String>) -> Failure {
     }
 }
 
+/// Sizes the global worker pool from `--threads` (None: all cores). Results do not depend on
+/// it (the library's reductions use fixed chunking).
+pub fn init_threads(threads: Option<usize>) -> Result<(), Failure> {
+    if let Some(t) = threads {
+        if t == 0 {
+            return Err(usage("--threads 0: expected at least 1"));
+        }
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(t)
+            .build_global()
+            .map_err(|e| usage(format!("--threads {t}: {e}")))?;
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(c) => c,

@@ -123,15 +123,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     if let Some(p) = &a.report {
         check_ext(p, &["json"], "a report")?;
     }
-    if let Some(t) = a.threads {
-        if t == 0 {
-            return Err(usage("--threads 0: expected at least 1"));
-        }
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(t)
-            .build_global()
-            .map_err(|e| usage(format!("--threads {t}: {e}")))?;
-    }
+    crate::init_threads(a.threads)?;
     let times = match &a.times {
         Some(s) => {
             let t = io::parse_times(s).map_err(|e| usage(format!("--times: {e}")))?;
