@@ -37,6 +37,9 @@ struct Entry {
     kind: u16,
     count: u32,
     data: Vec<u8>,
+    /// `data` is the entry's 4-byte value field taken verbatim from an existing TIFF (its
+    /// offsets, if any, point into that file's data, which is kept in place).
+    verbatim: bool,
 }
 
 fn ascii(tag: u16, s: &str) -> Entry {
@@ -47,6 +50,7 @@ fn ascii(tag: u16, s: &str) -> Entry {
         kind: ASCII,
         count: data.len() as u32,
         data,
+        verbatim: false,
     }
 }
 
@@ -71,6 +75,7 @@ fn rational_entry(tag: u16, v: f64) -> Entry {
         kind: RATIONAL,
         count: 1,
         data,
+        verbatim: false,
     }
 }
 
@@ -86,7 +91,7 @@ fn ifd(mut entries: Vec<Entry>, offset: usize) -> Vec<u8> {
         head.extend_from_slice(&e.tag.to_le_bytes());
         head.extend_from_slice(&e.kind.to_le_bytes());
         head.extend_from_slice(&e.count.to_le_bytes());
-        if e.data.len() <= 4 {
+        if e.verbatim || e.data.len() <= 4 {
             let mut v = e.data.clone();
             v.resize(4, 0);
             head.extend_from_slice(&v);
@@ -108,6 +113,23 @@ impl ExifBlock {
     /// The TIFF block ("II*\0", IFD0, Exif IFD), as stored after "Exif\0\0" in JPEG APP1 and
     /// as the body of a PNG eXIf chunk.
     pub fn to_tiff(&self) -> Vec<u8> {
+        let exif_entries = self.entries().1;
+        let ifd0_entries = |exif_ptr: u32| {
+            let mut v = self.entries().0;
+            v.push(exif_pointer(exif_ptr));
+            v
+        };
+        let len0 = ifd(ifd0_entries(0), 8).len();
+        let exif_off = 8 + len0;
+        let mut out = b"II\x2a\x00".to_vec();
+        out.extend_from_slice(&8u32.to_le_bytes());
+        out.extend(ifd(ifd0_entries(exif_off as u32), 8));
+        out.extend(ifd(exif_entries, exif_off));
+        out
+    }
+
+    /// The IFD0 entries (without the Exif IFD pointer) and the Exif IFD entries.
+    fn entries(&self) -> (Vec<Entry>, Vec<Entry>) {
         let mut exif_entries = Vec::new();
         if let Some(t) = self.exposure_time {
             exif_entries.push(rational_entry(0x829A, t));
@@ -121,6 +143,7 @@ impl ExifBlock {
                 kind: SHORT,
                 count: 1,
                 data: i.to_le_bytes().to_vec(),
+                verbatim: false,
             });
         }
         if let Some(d) = &self.datetime {
@@ -134,44 +157,105 @@ impl ExifBlock {
                 kind: UNDEFINED,
                 count: data.len() as u32,
                 data,
+                verbatim: false,
             });
         }
         if let Some(l) = &self.lens {
             exif_entries.push(ascii(0xA434, l));
         }
-        let ifd0_entries = |exif_ptr: u32| {
-            let mut v = Vec::new();
-            if let Some(d) = &self.description {
-                v.push(ascii(0x010E, d));
-            }
-            if let Some(m) = &self.make {
-                v.push(ascii(0x010F, m));
-            }
-            if let Some(m) = &self.model {
-                v.push(ascii(0x0110, m));
-            }
-            if let Some(s) = &self.software {
-                v.push(ascii(0x0131, s));
-            }
-            if let Some(d) = &self.datetime {
-                v.push(ascii(0x0132, d));
-            }
-            v.push(Entry {
-                tag: 0x8769,
-                kind: LONG,
-                count: 1,
-                data: exif_ptr.to_le_bytes().to_vec(),
-            });
-            v
-        };
-        let len0 = ifd(ifd0_entries(0), 8).len();
-        let exif_off = 8 + len0;
-        let mut out = b"II\x2a\x00".to_vec();
-        out.extend_from_slice(&8u32.to_le_bytes());
-        out.extend(ifd(ifd0_entries(exif_off as u32), 8));
-        out.extend(ifd(exif_entries, exif_off));
-        out
+        let mut v = Vec::new();
+        if let Some(d) = &self.description {
+            v.push(ascii(0x010E, d));
+        }
+        if let Some(m) = &self.make {
+            v.push(ascii(0x010F, m));
+        }
+        if let Some(m) = &self.model {
+            v.push(ascii(0x0110, m));
+        }
+        if let Some(s) = &self.software {
+            v.push(ascii(0x0131, s));
+        }
+        if let Some(d) = &self.datetime {
+            v.push(ascii(0x0132, d));
+        }
+        (v, exif_entries)
     }
+}
+
+/// The IFD0 entry pointing at the Exif IFD (tag 0x8769) at byte `offset`.
+fn exif_pointer(offset: u32) -> Entry {
+    Entry {
+        tag: 0x8769,
+        kind: LONG,
+        count: 1,
+        data: offset.to_le_bytes().to_vec(),
+        verbatim: false,
+    }
+}
+
+/// Adds the block to a little-endian TIFF image file (as the `image` crate writes them): the
+/// file's bytes stay where they are; an Exif IFD and a new IFD0 (the old entries, verbatim,
+/// plus the block's IFD0 tags that the file lacks and the Exif IFD pointer) are appended and
+/// the header is pointed at the new IFD0. Only the first image of the file is touched.
+pub fn embed_tiff(tiff: &[u8], block: &ExifBlock) -> Result<Vec<u8>, String> {
+    let u16_at = |o: usize| -> Result<u16, String> {
+        tiff.get(o..o + 2)
+            .map(|b| u16::from_le_bytes([b[0], b[1]]))
+            .ok_or_else(|| "truncated TIFF".to_string())
+    };
+    let u32_at = |o: usize| -> Result<u32, String> {
+        tiff.get(o..o + 4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .ok_or_else(|| "truncated TIFF".to_string())
+    };
+    if tiff.len() < 8 || &tiff[..4] != b"II\x2a\x00" {
+        return Err("not a little-endian TIFF".into());
+    }
+    let ifd0 = u32_at(4)? as usize;
+    let n = u16_at(ifd0)? as usize;
+    let next = u32_at(ifd0 + 2 + 12 * n)?;
+    if next != 0 {
+        return Err("multi-image TIFF: cannot add EXIF".into());
+    }
+    let mut entries = Vec::with_capacity(n + 8);
+    for i in 0..n {
+        let o = ifd0 + 2 + 12 * i;
+        let tag = u16_at(o)?;
+        if tag == 0x8769 {
+            continue; // replaced below
+        }
+        entries.push(Entry {
+            tag,
+            kind: u16_at(o + 2)?,
+            count: u32_at(o + 4)?,
+            data: tiff[o + 8..o + 12].to_vec(),
+            verbatim: true,
+        });
+    }
+    let (new0, exif) = block.entries();
+    for e in new0 {
+        if !entries.iter().any(|x| x.tag == e.tag) {
+            entries.push(e);
+        }
+    }
+    let mut out = tiff.to_vec();
+    if out.len() % 2 == 1 {
+        out.push(0);
+    }
+    let exif_off = out.len();
+    out.extend(ifd(exif, exif_off));
+    if out.len() % 2 == 1 {
+        out.push(0);
+    }
+    let new_ifd0 = out.len();
+    entries.push(exif_pointer(exif_off as u32));
+    out.extend(ifd(entries, new_ifd0));
+    if out.len() > u32::MAX as usize {
+        return Err("TIFF too large for EXIF offsets".into());
+    }
+    out[4..8].copy_from_slice(&(new_ifd0 as u32).to_le_bytes());
+    Ok(out)
 }
 
 /// Inserts an EXIF APP1 segment into a JPEG (after SOI and a JFIF APP0 if present; any
@@ -258,7 +342,7 @@ pub fn embed_png(png: &[u8], tiff: &[u8]) -> Result<Vec<u8>, String> {
     Ok(out)
 }
 
-/// Adds the block to a written .jpg/.jpeg/.png file, atomically.
+/// Adds the block to a written .jpg/.jpeg/.png/.tif/.tiff file, atomically.
 pub fn embed_file(path: &Path, block: &ExifBlock) -> sharphdr::Result<()> {
     let bytes = std::fs::read(path).map_err(|e| sharphdr::Error::io(path, e))?;
     let ext = path
@@ -270,6 +354,7 @@ pub fn embed_file(path: &Path, block: &ExifBlock) -> sharphdr::Result<()> {
     let out = match ext.as_str() {
         "jpg" | "jpeg" => embed_jpeg(&bytes, &tiff),
         "png" => embed_png(&bytes, &tiff),
+        "tif" | "tiff" => embed_tiff(&bytes, block),
         _ => Err(format!("cannot add EXIF to .{ext} files")),
     }
     .map_err(|m| sharphdr::Error::io(path, std::io::Error::other(m)))?;

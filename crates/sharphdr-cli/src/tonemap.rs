@@ -239,6 +239,49 @@ pub fn write_display(
     })
 }
 
+/// The EXIF for the display image: software, plus what an EXR written by `sharphdr merge`
+/// records (camera make and model, lens, capture date, the merged exposure range in
+/// `comments`). Other HDR files, or EXRs without these attributes, give the software only.
+pub fn exif_of_input(input: &Path) -> crate::metadata::ExifBlock {
+    let mut block = crate::metadata::ExifBlock {
+        software: Some(format!("sharphdr {}", env!("CARGO_PKG_VERSION"))),
+        ..Default::default()
+    };
+    let is_exr = input
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("exr"));
+    if !is_exr {
+        return block;
+    }
+    // the pixels were read already, so the header parses; a failure here only loses metadata
+    let Ok(meta) = exr::meta::MetaData::read_from_file(input, false) else {
+        return block;
+    };
+    let Some(header) = meta.headers.first() else {
+        return block;
+    };
+    let attrs = &header.own_attributes;
+    let text = |t: &exr::meta::attribute::Text| t.to_string();
+    let other = |k: &str| match attrs.other.get(&exr::meta::attribute::Text::from(k)) {
+        Some(exr::meta::attribute::AttributeValue::Text(t)) => Some(text(t)),
+        _ => None,
+    };
+    block.make = other("cameraMake");
+    block.model = other("cameraModel");
+    block.lens = other("lensModel");
+    block.datetime = attrs.capture_date.as_ref().map(text).or_else(|| other("capDate"));
+    block.description = attrs.comments.as_ref().map(text);
+    if let Some(s) = &attrs.software_name {
+        block.software = Some(format!(
+            "{}; tone-mapped by sharphdr {}",
+            text(s),
+            env!("CARGO_PKG_VERSION")
+        ));
+    }
+    block
+}
+
 pub fn run(a: Args) -> Result<(), Failure> {
     let fmt = ldr_format(&a.output).ok_or_else(|| {
         usage(format!(
@@ -298,7 +341,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
     }
     let display = rep.time("tonemap", || op.apply(&img));
     rep.time("write", || {
-        write_display(&a.output, &display, enc, bits, a.quality)
+        write_display(&a.output, &display, enc, bits, a.quality)?;
+        crate::metadata::embed_file(&a.output, &exif_of_input(&a.input))
     })?;
     if a.timings {
         eprint!("{}", rep.timings_table());

@@ -1,4 +1,4 @@
-//! Metadata: the preview (JPEG and PNG) carries the reference frame's camera, lens and capture
+//! Metadata: the preview (JPEG and PNG) and `tonemap` outputs (PNG, JPEG, TIFF) carry the reference frame's camera, lens and capture
 //! time plus the merged exposure range (read back with kamadak-exif); the EXR header carries
 //! the exposure times and the software name (read back with the `exr` crate).
 use std::path::{Path, PathBuf};
@@ -129,4 +129,82 @@ fn preview_and_exr_carry_camera_and_exposure_metadata() {
             assert!(times.contains(t), "{times}");
         }
     }
+}
+
+#[test]
+fn tonemap_outputs_carry_the_exr_camera_metadata() {
+    let d = tempfile::tempdir().unwrap();
+    let f = camera_bracket(d.path(), &[1.0 / 512.0, 1.0 / 128.0, 1.0 / 32.0]);
+    let out = d.path().join("out.exr");
+    let o = Command::new(env!("CARGO_BIN_EXE_sharphdr"))
+        .arg("merge")
+        .args(&f)
+        .arg("-o")
+        .arg(&out)
+        .args(["--no-align", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // the EXR records the reference frame's camera, lens and capture time
+    let meta = exr::meta::MetaData::read_from_file(&out, false).unwrap();
+    let attrs = &meta.headers[0].own_attributes;
+    assert_eq!(
+        attrs
+            .capture_date
+            .as_ref()
+            .map(|t| t.to_string())
+            .as_deref(),
+        Some("2024:05:06 07:08:01")
+    );
+    for (ext, bits) in [("tif", 16u8), ("tif", 8), ("png", 16), ("jpg", 8)] {
+        let tm = d.path().join(format!("tm{bits}.{ext}"));
+        let o = Command::new(env!("CARGO_BIN_EXE_sharphdr"))
+            .arg("tonemap")
+            .arg(&out)
+            .arg("-o")
+            .arg(&tm)
+            .args(["--bits", &bits.to_string(), "--quiet"])
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        // still a decodable image of the right size and depth after the EXIF went in
+        let im = image::open(&tm).unwrap_or_else(|e| panic!("{}: {e}", tm.display()));
+        assert_eq!((im.width(), im.height()), (64, 48), "{}", tm.display());
+        let depth16 = matches!(im, image::DynamicImage::ImageRgb16(_));
+        assert_eq!(depth16, bits == 16, "{}", tm.display());
+        let e = read_exif(&tm);
+        assert_eq!(text(&e, exif::Tag::Make), "TestCam", "{}", tm.display());
+        assert_eq!(text(&e, exif::Tag::Model), "Model X");
+        assert_eq!(text(&e, exif::Tag::LensModel), "50mm f/1.8");
+        assert_eq!(text(&e, exif::Tag::DateTimeOriginal), "2024:05:06 07:08:01");
+        assert_eq!(
+            text(&e, exif::Tag::ImageDescription),
+            "sharphdr merge of 3 frames, 1/512 s - 1/32 s"
+        );
+        assert!(text(&e, exif::Tag::Software).contains("tone-mapped by sharphdr"));
+    }
+    // an HDR without such attributes (PFM) still gets the software tag
+    let pfm = d.path().join("out.pfm");
+    let o = Command::new(env!("CARGO_BIN_EXE_sharphdr"))
+        .arg("merge")
+        .args(&f)
+        .arg("-o")
+        .arg(&pfm)
+        .args(["--no-align", "--quiet"])
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let tm = d.path().join("pfm.tif");
+    let o = Command::new(env!("CARGO_BIN_EXE_sharphdr"))
+        .arg("tonemap")
+        .arg(&pfm)
+        .arg("-o")
+        .arg(&tm)
+        .arg("--quiet")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let e = read_exif(&tm);
+    assert!(text(&e, exif::Tag::Software).starts_with("sharphdr "));
+    assert!(e.get_field(exif::Tag::Make, exif::In::PRIMARY).is_none());
 }
