@@ -16,23 +16,38 @@ use std::path::Path;
 /// - Radiance: RGBE, flat or RLE (via the `image` crate's decoder).
 /// - PFM: `PF` (RGB) or `Pf` (grey, repeated), either byte order, rows bottom to top.
 ///
-/// Errors name the file and what was expected; images above [`MAX_PIXELS`] are refused.
+/// Errors name the file and what was expected; images above [`MAX_PIXELS`] are refused, from
+/// the header alone (before any pixel is allocated), and so are OpenEXR layers holding more
+/// than 8 samples per pixel on average over their channels.
 pub fn read_radiance(path: &Path) -> Result<Image> {
-    let fmt = HdrFormat::from_path(path).map_err(|_| {
-        Error::InvalidParameter(format!(
-            "{}: unknown HDR format; expected one of {HDR_EXTENSIONS}",
-            path.display()
-        ))
-    })?;
+    format_of(path)?; // before any I/O: a usage error
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    read_radiance_bytes(path, &bytes, MAX_PIXELS)
+}
+
+/// [`read_radiance`] on a file's bytes already in memory: the format is chosen by the
+/// extension of `path` (which otherwise only names the file in messages), and images above
+/// `max_pixels` (width x height; [`read_radiance`] uses [`MAX_PIXELS`]) are refused before
+/// their pixels are decoded.
+pub fn read_radiance_bytes(path: &Path, bytes: &[u8], max_pixels: usize) -> Result<Image> {
+    let fmt = format_of(path)?;
     if bytes.is_empty() {
         return Err(Error::input(path, "file is empty"));
     }
     match fmt {
-        HdrFormat::Exr => read_exr(path, &bytes),
-        HdrFormat::Radiance => read_rgbe(path, &bytes),
-        HdrFormat::Pfm => read_pfm(path, &bytes),
+        HdrFormat::Exr => read_exr(path, bytes, max_pixels),
+        HdrFormat::Radiance => read_rgbe(path, bytes, max_pixels),
+        HdrFormat::Pfm => read_pfm(path, bytes, max_pixels),
     }
+}
+
+fn format_of(path: &Path) -> Result<HdrFormat> {
+    HdrFormat::from_path(path).map_err(|_| {
+        Error::InvalidParameter(format!(
+            "{}: unknown HDR format; expected one of {HDR_EXTENSIONS}",
+            path.display()
+        ))
+    })
 }
 
 /// Number of NaN or infinite values over all channels of `img`.
@@ -43,14 +58,14 @@ pub fn count_non_finite(img: &Image) -> usize {
         .sum()
 }
 
-fn check_size(path: &Path, w: usize, h: usize) -> Result<()> {
+fn check_size(path: &Path, w: usize, h: usize, max_pixels: usize) -> Result<()> {
     if w == 0 || h == 0 {
         return Err(Error::input(path, format!("image is {w}x{h}, empty")));
     }
-    if w.saturating_mul(h) > MAX_PIXELS {
+    if w.saturating_mul(h) > max_pixels {
         return Err(Error::input(
             path,
-            format!("image is {w}x{h}, above the limit of {MAX_PIXELS} pixels"),
+            format!("image is {w}x{h}, above the limit of {max_pixels} pixels"),
         ));
     }
     Ok(())
@@ -64,12 +79,39 @@ fn rgb_from(w: usize, h: usize, r: Vec<f32>, g: Vec<f32>, b: Vec<f32>) -> Image 
     ])
 }
 
-fn read_exr(path: &Path, bytes: &[u8]) -> Result<Image> {
+/// The most samples per pixel (over all channels of a layer) an OpenEXR file may hold, on
+/// average, within the pixel limit: RGBA plus as many extra channels.
+const EXR_SAMPLES_PER_PIXEL: usize = 8;
+
+fn read_exr(path: &Path, bytes: &[u8], max_pixels: usize) -> Result<Image> {
     use exr::image::FlatSamples;
     use exr::prelude::ReadChannels;
     use exr::prelude::ReadLayers;
     use half::slice::HalfFloatSliceExt;
 
+    // Refuse oversized layers from the header alone: the decoder allocates every channel of
+    // the whole data window before it reads a single block (a 3 KB file can ask for 16 GB).
+    let meta = exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(bytes), false)
+        .map_err(|e| {
+            Error::input(
+                path,
+                format!("cannot read OpenEXR header: {e} (truncated or corrupt?)"),
+            )
+        })?;
+    for header in &meta.headers {
+        let (w, h) = (header.layer_size.width(), header.layer_size.height());
+        check_size(path, w, h, max_pixels)?;
+        let n = header.channels.list.len();
+        if w * h * n > EXR_SAMPLES_PER_PIXEL.saturating_mul(max_pixels) {
+            return Err(Error::input(
+                path,
+                format!(
+                    "OpenEXR layer is {w}x{h} with {n} channels, above the limit of \
+                     {EXR_SAMPLES_PER_PIXEL} x {max_pixels} samples"
+                ),
+            ));
+        }
+    }
     let image = exr::prelude::read()
         .no_deep_data()
         .largest_resolution_level()
@@ -85,7 +127,7 @@ fn read_exr(path: &Path, bytes: &[u8]) -> Result<Image> {
         })?;
     let layer = image.layer_data;
     let (w, h) = (layer.size.width(), layer.size.height());
-    check_size(path, w, h)?;
+    check_size(path, w, h, max_pixels)?;
     let list = layer.channel_data.list;
     let names: Vec<String> = list.iter().map(|c| c.name.to_string()).collect();
     let find = |want: &str| {
@@ -131,7 +173,7 @@ fn read_exr(path: &Path, bytes: &[u8]) -> Result<Image> {
     }
 }
 
-fn read_rgbe(path: &Path, bytes: &[u8]) -> Result<Image> {
+fn read_rgbe(path: &Path, bytes: &[u8], max_pixels: usize) -> Result<Image> {
     use image::ImageDecoder;
     let bad = |e: image::ImageError| {
         Error::input(
@@ -142,7 +184,7 @@ fn read_rgbe(path: &Path, bytes: &[u8]) -> Result<Image> {
     let dec = image::codecs::hdr::HdrDecoder::new(std::io::Cursor::new(bytes)).map_err(bad)?;
     let (w, h) = dec.dimensions();
     let (w, h) = (w as usize, h as usize);
-    check_size(path, w, h)?;
+    check_size(path, w, h, max_pixels)?;
     let mut buf = vec![0u8; w * h * 12];
     dec.read_image(&mut buf).map_err(bad)?;
     let mut ch = [vec![0f32; w * h], vec![0f32; w * h], vec![0f32; w * h]];
@@ -156,7 +198,7 @@ fn read_rgbe(path: &Path, bytes: &[u8]) -> Result<Image> {
     Ok(rgb_from(w, h, r, g, b))
 }
 
-fn read_pfm(path: &Path, bytes: &[u8]) -> Result<Image> {
+fn read_pfm(path: &Path, bytes: &[u8], max_pixels: usize) -> Result<Image> {
     let bad = |why: &str| Error::input(path, format!("not a valid PFM file: {why}"));
     // header: three whitespace-separated tokens (type, "w h", scale), one whitespace byte,
     // then the raster
@@ -192,7 +234,7 @@ fn read_pfm(path: &Path, bytes: &[u8]) -> Result<Image> {
         return Err(bad("scale must be a non-zero number"));
     }
     let (w, h) = (w as usize, h as usize);
-    check_size(path, w, h)?;
+    check_size(path, w, h, max_pixels)?;
     let data = &bytes[(pos + 1).min(bytes.len())..];
     let need = w * h * n * 4;
     if data.len() < need {
