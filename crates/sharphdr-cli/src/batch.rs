@@ -213,14 +213,22 @@ fn mtime(p: &Path) -> Option<std::time::SystemTime> {
     std::fs::metadata(p).and_then(|m| m.modified()).ok()
 }
 
-/// Outputs exist (written atomically, so complete) and are not older than any input.
+/// Outputs exist (each written atomically, so whole), are not older than any input, and the
+/// last one (`merge` writes its parameter file after everything else) is not older than the
+/// others: a run interrupted after rewriting the image but before the parameter file leaves
+/// an older parameter file behind and is not taken as complete.
 fn complete(outputs: &[PathBuf], inputs: &[Photo]) -> bool {
     let newest_in = inputs.iter().filter_map(|p| mtime(&p.path)).max();
-    outputs.iter().all(|o| match (mtime(o), newest_in) {
-        (Some(t), Some(i)) => t >= i,
-        (Some(_), None) => true,
-        _ => false,
-    })
+    let times: Option<Vec<std::time::SystemTime>> = outputs.iter().map(|o| mtime(o)).collect();
+    let Some(times) = times else {
+        return false;
+    };
+    let fresh = times.iter().all(|&t| newest_in.map_or(true, |i| t >= i));
+    let last_is_newest = match times.split_last() {
+        Some((last, rest)) => rest.iter().all(|t| t <= last),
+        None => false,
+    };
+    fresh && last_is_newest
 }
 
 #[derive(Parser, Debug)]
@@ -234,6 +242,8 @@ enum Outcome {
     Merged(f64),
     Skipped,
     Failed(String),
+    /// Stopped by SIGINT / SIGTERM (nothing partial written; rerun to resume).
+    Interrupted,
 }
 
 pub fn run(a: Args) -> Result<(), Failure> {
@@ -302,7 +312,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let next = AtomicUsize::new(0);
     let work = || loop {
         let i = next.fetch_add(1, Ordering::SeqCst);
-        if i >= brackets.len() {
+        if i >= brackets.len() || crate::signal::cancel().is_cancelled() {
             break;
         }
         let o = process(&a, &brackets[i]);
@@ -329,11 +339,13 @@ pub fn run(a: Args) -> Result<(), Failure> {
             .collect();
         let out = out_path(&a.output, b);
         let out = out.file_name().unwrap_or_default().to_string_lossy();
-        match o
-            .into_inner()
-            .unwrap()
-            .unwrap_or(Outcome::Failed("not run".into()))
-        {
+        match o.into_inner().unwrap().unwrap_or_else(|| {
+            if crate::signal::cancel().is_cancelled() {
+                Outcome::Interrupted
+            } else {
+                Outcome::Failed("not run".into())
+            }
+        }) {
             Outcome::Merged(s) => {
                 ok += 1;
                 lines.push(format!(
@@ -341,6 +353,9 @@ pub fn run(a: Args) -> Result<(), Failure> {
                     b.len(),
                     names.join(" ")
                 ));
+            }
+            Outcome::Interrupted => {
+                lines.push(format!("  stopped  {out}  (interrupted; rerun to resume)"));
             }
             Outcome::Skipped => {
                 skipped += 1;
@@ -363,6 +378,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     for l in lines {
         println!("{l}");
     }
+    crate::signal::check()?;
     if failed > 0 {
         return Err(Failure {
             code: 1,
@@ -384,6 +400,7 @@ fn process(a: &Args, b: &[Photo]) -> Outcome {
     let out = out_path(&a.output, b);
     let preview = out.with_extension("jpg");
     let params = crate::params::params_path(&out);
+    // the parameter file last: see `complete`
     if complete(&[out.clone(), preview.clone(), params], b) {
         return Outcome::Skipped;
     }
@@ -428,6 +445,7 @@ fn process(a: &Args, b: &[Photo]) -> Outcome {
     let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| crate::merge::run(cli.a)));
     match r {
         Ok(Ok(())) => Outcome::Merged(t0.elapsed().as_secs_f64()),
+        Ok(Err(f)) if f.code >= 128 => Outcome::Interrupted,
         Ok(Err(f)) => {
             let mut m = f.error.to_string();
             for c in f.error.chain().skip(1) {

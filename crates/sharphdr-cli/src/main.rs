@@ -1,5 +1,6 @@
 //! The `sharphdr` binary: a thin layer over the library (argument parsing, messages, exit
-//! codes). Exit codes: 0 success, 1 failure, 2 usage error.
+//! codes). Exit codes: 0 success, 1 failure, 2 usage error, 128 + N interrupted by signal N
+//! (130 SIGINT, 143 SIGTERM; nothing partial is left behind, see `signal.rs`).
 
 mod batch;
 pub mod extras;
@@ -11,6 +12,7 @@ pub mod params;
 pub mod plots;
 pub mod progress;
 mod score;
+mod signal;
 mod simulate;
 mod tonemap;
 
@@ -53,6 +55,7 @@ pub struct Failure {
 impl From<anyhow::Error> for Failure {
     fn from(error: anyhow::Error) -> Self {
         let code = match error.downcast_ref::<sharphdr::Error>() {
+            Some(sharphdr::Error::Cancelled) => return signal::interrupted(),
             Some(e) if e.is_usage() => 2,
             _ => 1,
         };
@@ -98,6 +101,16 @@ fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
+    // merge, batch and tonemap stop cleanly on SIGINT / SIGTERM (see signal.rs)
+    if matches!(
+        cli.command,
+        Command::Merge(_) | Command::Batch(_) | Command::Tonemap(_)
+    ) {
+        if let Err(f) = signal::install() {
+            eprintln!("error: {}", f.error);
+            return ExitCode::from(f.code);
+        }
+    }
     let result = match cli.command {
         Command::Merge(a) => merge::run(a),
         Command::Simulate(a) => simulate::run(a),
@@ -107,6 +120,11 @@ fn main() -> ExitCode {
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
+        Err(f) if f.code >= 128 => {
+            // interrupted: not an error in the data or the command line
+            eprintln!("sharphdr: {}", f.error);
+            ExitCode::from(f.code)
+        }
         Err(f) => {
             eprintln!("error: {}", f.error);
             for cause in f.error.chain().skip(1) {

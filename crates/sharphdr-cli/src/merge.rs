@@ -99,6 +99,13 @@ fn check_ext(path: &Path, allowed: &[&str], what: &str) -> Result<(), Failure> {
     }
     let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
     if let Some(d) = dir {
+        if d.exists() && !d.is_dir() {
+            return Err(usage(format!(
+                "{}: {} is not a folder",
+                path.display(),
+                d.display()
+            )));
+        }
         if !d.is_dir() {
             return Err(usage(format!(
                 "{}: the folder {} does not exist",
@@ -209,6 +216,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let t_start = Instant::now();
     let t0 = Instant::now();
     let bracket = io::load_bracket(&a.images, times.as_deref())?;
+    crate::signal::check()?;
     let decode_ms = t0.elapsed().as_secs_f64() * 1e3;
     rep.record("decode", decode_ms);
     let frames_x = crate::extras::frame_infos(&bracket);
@@ -227,10 +235,13 @@ pub fn run(a: Args) -> Result<(), Failure> {
             })
         })
         .collect();
-    if settings.stages.deblur && kernel_size >= bracket.width().min(bracket.height()) {
+    // a kernel must be smaller than the image; unused (not checked) without deblurring
+    let side = bracket.width().min(bracket.height());
+    if settings.stages.deblur && kernel_size >= side {
+        let largest = if side % 2 == 0 { side - 1 } else { side - 2 };
         return Err(usage(format!(
-            "--kernel-size {} is not smaller than the image ({}x{})",
-            kernel_size,
+            "--kernel-size {kernel_size}: expected an odd number at most {largest}, smaller than \
+             the image ({}x{}); or leave deblurring off",
             bracket.width(),
             bracket.height()
         )));
@@ -262,7 +273,9 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let times_s: Vec<f64> = bracket.frames().iter().map(|f| f.time.0).collect();
     let exifs: Vec<Option<sharphdr::ExifInfo>> =
         bracket.frames().iter().map(|f| f.exif.clone()).collect();
-    let mut rec = sharphdr::reconstruct(bracket, &params, &mut rep.callback())?;
+    let cancel = crate::signal::cancel();
+    let mut rec =
+        sharphdr::pipeline::reconstruct_with(bracket, &params, &mut rep.callback(), &cancel)?;
 
     let t0 = Instant::now();
     let attributes = vec![
@@ -279,7 +292,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
                 .join(","),
         ),
     ];
-    io::write_radiance(
+    io::write::write_radiance_cancellable(
         &a.output,
         &rec.radiance,
         &io::WriteOptions {
@@ -287,7 +300,9 @@ pub fn run(a: Args) -> Result<(), Failure> {
             attributes,
             ..Default::default()
         },
+        &cancel,
     )?;
+    crate::signal::wrote(&a.output);
     let params_file = crate::params::params_path(&a.output);
     let header = format!(
         "sharphdr {} effective parameters of {} (preset {:?}{})\nload with: sharphdr merge ... --params {}",
@@ -300,13 +315,19 @@ pub fn run(a: Args) -> Result<(), Failure> {
             .unwrap_or_default(),
         params_file.display()
     );
-    let text = settings.to_toml(&header);
-    io::atomic_write(&params_file, |tmp| {
-        std::fs::write(tmp, text.as_bytes()).map_err(|e| sharphdr::Error::io(tmp, e))
-    })?;
+    let params_text = settings.to_toml(&header);
     let write_ms = t0.elapsed().as_secs_f64() * 1e3;
     rep.record("write", write_ms);
+    // every further output: skipped once a signal came (whole files written so far stay)
+    let write_text = |p: &Path, text: &str| -> Result<(), Failure> {
+        io::write::atomic_write_cancellable(p, &cancel, |tmp| {
+            std::fs::write(tmp, text.as_bytes()).map_err(|e| sharphdr::Error::io(tmp, e))
+        })?;
+        crate::signal::wrote(p);
+        Ok(())
+    };
     if let Some(p) = &a.preview {
+        crate::signal::check()?;
         let t0 = Instant::now();
         let rgb = sharphdr::tonemap::preview(&rec.radiance);
         io::write_ldr(p, rec.radiance.width(), rec.radiance.height(), &rgb)?;
@@ -325,20 +346,20 @@ pub fn run(a: Args) -> Result<(), Failure> {
             ..Default::default()
         };
         crate::metadata::embed_file(p, &block)?;
+        crate::signal::wrote(p);
         rec.timings
             .push(("preview", t0.elapsed().as_secs_f64() * 1e3));
     }
     if let Some(d) = &a.kernels {
         if !rec.kernels.is_empty() {
             let exposures: Vec<f64> = times_s.clone();
+            crate::signal::check()?;
             sharphdr::deblur::write_kernels(d, &rec.kernels, &exposures)?;
+            crate::signal::wrote(d);
         }
     }
     if let Some(p) = &a.response {
-        let csv = rec.response.to_csv();
-        io::atomic_write(p, |tmp| {
-            std::fs::write(tmp, csv.as_bytes()).map_err(|e| sharphdr::Error::io(tmp, e))
-        })?;
+        write_text(p, &rec.response.to_csv())?;
     }
     if let Some(p) = &a.report {
         let mut stages = serde_json::Map::new();
@@ -369,10 +390,12 @@ pub fn run(a: Args) -> Result<(), Failure> {
             },
         });
         let text = serde_json::to_string_pretty(&report).context("serialising the report")?;
-        io::atomic_write(p, |tmp| {
-            std::fs::write(tmp, text.as_bytes()).map_err(|e| sharphdr::Error::io(tmp, e))
-        })?;
+        write_text(p, &text)?;
     }
+    crate::signal::check()?;
     crate::extras::finish(&a.extras, &mut rep, &rec, &frames_x, &a.output)?;
+    // The parameter file goes last: `batch` takes a bracket whose parameter file is at least
+    // as new as its image and preview as finished, so an interrupted run never looks complete.
+    write_text(&params_file, &params_text)?;
     Ok(())
 }

@@ -1,5 +1,11 @@
 //! `sharphdr score`: fidelity of an HDR result against ground truth, as JSON on stdout
 //! (the definitions of `../shared/eval/score.py`; see `sharphdr::score`).
+//!
+//! Non-finite pixels (NaN, +-Inf) in the result or the ground truth are an error by default
+//! (exit 1, naming the file, how many and where the first one is), as in `tonemap`: a score
+//! computed over silently zeroed pixels would hide a broken result. `--nonfinite clean`
+//! scores them as black (0) and prints a warning with the count instead.
+use crate::tonemap::NonFinitePolicy;
 use crate::{usage, Failure};
 use sharphdr::io;
 use sharphdr::score::{self, ScoreParams};
@@ -24,6 +30,26 @@ pub struct Args {
     /// Crop margin in pixels (default: max(40, 5% of the shorter side)).
     #[arg(long)]
     pub margin: Option<usize>,
+    /// What to do with NaN and infinite pixels in either image: `error` (exit 1 naming the
+    /// file and the count; the default) or `clean` (score them as 0, with a warning).
+    #[arg(long, value_enum, default_value_t = NonFinitePolicy::Error)]
+    pub nonfinite: NonFinitePolicy,
+}
+
+/// Refuses an image with non-finite pixels unless the policy is `clean`.
+fn check_finite(
+    path: &std::path::Path,
+    img: &sharphdr::Image,
+    policy: NonFinitePolicy,
+) -> Result<(), Failure> {
+    match (sharphdr::tonemap::find_nonfinite(img), policy) {
+        (Some(nf), NonFinitePolicy::Error) => Err(sharphdr::Error::input(
+            path,
+            format!("{nf}; expected finite radiance (pass --nonfinite clean to score them as 0)"),
+        )
+        .into()),
+        _ => Ok(()),
+    }
 }
 
 pub fn run(args: Args) -> Result<(), Failure> {
@@ -37,7 +63,9 @@ pub fn run(args: Args) -> Result<(), Failure> {
         ));
     }
     let result = io::read_radiance(&args.result)?;
+    check_finite(&args.result, &result, args.nonfinite)?;
     let gt = io::read_radiance(&args.gt)?;
+    check_finite(&args.gt, &gt, args.nonfinite)?;
     if (result.width(), result.height()) != (gt.width(), gt.height()) {
         return Err(sharphdr::Error::input(
             &args.result,

@@ -152,7 +152,7 @@ impl Args {
 }
 
 /// Writes `path` through a temporary file in the same folder renamed over it, so that a
-/// failure leaves nothing behind.
+/// failure or an interruption (SIGINT / SIGTERM, [`crate::signal`]) leaves nothing behind.
 pub fn write_atomic(
     path: &Path,
     f: impl FnOnce(&Path) -> Result<(), sharphdr::Error>,
@@ -167,7 +167,12 @@ pub fn write_atomic(
         .unwrap_or_default();
     // keep the extension last: encoders pick the format from it
     let tmp = dir.join(format!(".{}.tmp{}.{name}", std::process::id(), unique()));
-    match f(&tmp)
+    // after a SIGINT / SIGTERM (crate::signal) the temporary file is removed, not renamed
+    let cancel = crate::signal::cancel();
+    match cancel
+        .check()
+        .and_then(|()| f(&tmp))
+        .and_then(|()| cancel.check())
         .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| sharphdr::Error::io(path, e)))
     {
         Ok(()) => Ok(()),
@@ -270,7 +275,11 @@ pub fn exif_of_input(input: &Path) -> crate::metadata::ExifBlock {
     block.make = other("cameraMake");
     block.model = other("cameraModel");
     block.lens = other("lensModel");
-    block.datetime = attrs.capture_date.as_ref().map(text).or_else(|| other("capDate"));
+    block.datetime = attrs
+        .capture_date
+        .as_ref()
+        .map(text)
+        .or_else(|| other("capDate"));
     block.description = attrs.comments.as_ref().map(text);
     if let Some(s) = &attrs.software_name {
         block.software = Some(format!(

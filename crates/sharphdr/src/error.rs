@@ -1,6 +1,7 @@
 //! One error type for the library, grouped by who is at fault.
 //!
-//! The binary maps [`Error::is_usage`] to exit code 2 and everything else to exit code 1.
+//! The binary maps [`Error::is_usage`] to exit code 2, [`Error::Cancelled`] to 128 + the
+//! signal number (130 for SIGINT) and everything else to exit code 1.
 
 use std::path::PathBuf;
 
@@ -24,6 +25,12 @@ pub enum Error {
     /// expected.
     #[error("{0}")]
     InvalidParameter(String),
+
+    // ---- nobody's fault: the caller asked to stop ----
+    /// The caller's [`crate::progress::Cancel`] token was cancelled (e.g. by SIGINT); the work
+    /// stopped and no partial file was left behind (outputs finished earlier are whole).
+    #[error("interrupted; no partial output written")]
+    Cancelled,
 
     // ---- the environment's fault (exit 1) ----
     /// Reading or writing a file failed.

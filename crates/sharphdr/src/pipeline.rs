@@ -6,7 +6,7 @@ use crate::deblur::{self, DeblurInput, DeblurParams, IterationRecord, Kernel};
 use crate::error::{Error, Result};
 use crate::image::{Image, Plane};
 use crate::merge;
-use crate::progress::{Event, Stage};
+use crate::progress::{Cancel, Event, Stage};
 use crate::response::{self, ResponseCurve, ResponseParams};
 use std::time::Instant;
 
@@ -51,10 +51,23 @@ pub struct Reconstruction {
 
 /// Runs align -> response -> merge on a loaded bracket (consumed: frames are warped in place).
 pub fn reconstruct(
-    mut bracket: Bracket,
+    bracket: Bracket,
     params: &Params,
     progress: &mut dyn FnMut(Event),
 ) -> Result<Reconstruction> {
+    reconstruct_with(bracket, params, progress, &Cancel::default())
+}
+
+/// [`reconstruct`] that stops with [`Error::Cancelled`] once `cancel` is cancelled: checked
+/// at every stage boundary and per frame during alignment. (The deblur loop itself is not
+/// interruptible yet: a cancel during it takes effect when it returns.)
+pub fn reconstruct_with(
+    mut bracket: Bracket,
+    params: &Params,
+    progress: &mut dyn FnMut(Event),
+    cancel: &Cancel,
+) -> Result<Reconstruction> {
+    cancel.check()?;
     let n = bracket.len();
     let reference = params
         .reference
@@ -97,6 +110,8 @@ pub fn reconstruct(
                 .map(|(i, f)| {
                     if i == reference {
                         Ok(Transform::default())
+                    } else if cancel.is_cancelled() {
+                        Err(Error::Cancelled)
                     } else {
                         align::estimate(&ref_grey, f.codes.guide_channel(), &params.align)
                     }
@@ -108,6 +123,7 @@ pub fn reconstruct(
             alignment[i] = e?;
         }
         for (i, f) in bracket.frames_mut().iter_mut().enumerate() {
+            cancel.check()?;
             if i != reference {
                 let (warped, mask) = align::warp(&f.codes, &alignment[i]);
                 f.codes = warped;
@@ -137,6 +153,7 @@ pub fn reconstruct(
     };
 
     // ---- response ----
+    cancel.check()?;
     let t0 = Instant::now();
     progress(Event::Start {
         stage: Stage::Response,
@@ -154,6 +171,7 @@ pub fn reconstruct(
     timings.push(("response", ms));
 
     // ---- merge ----
+    cancel.check()?;
     let t0 = Instant::now();
     progress(Event::Start {
         stage: Stage::Merge,
@@ -168,6 +186,7 @@ pub fn reconstruct(
     timings.push(("merge", ms));
 
     // ---- deblur ----
+    cancel.check()?;
     let (radiance, classic, curve, kernels, iterations) = match &params.deblur {
         None => (merged.radiance, None, curve, Vec::new(), Vec::new()),
         Some(dp) => {
@@ -192,6 +211,7 @@ pub fn reconstruct(
         }
     };
     drop(frames);
+    cancel.check()?;
 
     let max_rot = alignment
         .iter()

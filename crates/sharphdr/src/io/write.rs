@@ -3,6 +3,7 @@
 //! never leaves a partial file at the destination.
 use crate::error::{Error, Result};
 use crate::image::Image;
+use crate::progress::Cancel;
 use rayon::prelude::*;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -97,6 +98,19 @@ static TMP_COUNTER: AtomicUsize = AtomicUsize::new(0);
 /// half-written. A missing or read-only folder gives [`Error::Io`] naming `path`. (No fsync:
 /// this protects against failures of the process, not against power loss.)
 pub fn atomic_write(path: &Path, f: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    atomic_write_cancellable(path, &Cancel::default(), f)
+}
+
+/// [`atomic_write`] that gives up when `cancel` is cancelled: checked before the temporary
+/// file is created and again after `f` wrote it, just before the rename; when cancelled the
+/// temporary file is removed and [`Error::Cancelled`] returned, so the destination is either
+/// untouched or the whole new file.
+pub fn atomic_write_cancellable(
+    path: &Path,
+    cancel: &Cancel,
+    f: impl FnOnce(&Path) -> Result<()>,
+) -> Result<()> {
+    cancel.check()?;
     let name = path
         .file_name()
         .ok_or_else(|| Error::InvalidParameter(format!("{}: not a file path", path.display())))?;
@@ -128,6 +142,7 @@ pub fn atomic_write(path: &Path, f: impl FnOnce(&Path) -> Result<()>) -> Result<
         }
     };
     f(&tmp).map_err(cleanup)?;
+    cancel.check().map_err(cleanup)?;
     std::fs::rename(&tmp, path).map_err(|e| cleanup(Error::io(path, e)))
 }
 
@@ -154,6 +169,17 @@ fn rgb_planes(img: &Image) -> [&[f32]; 3] {
 /// `Pf` map (PFM). Values are written as they are, except in .hdr, which cannot hold
 /// negative or non-finite values (negatives and NaN become 0, +inf the largest RGBE value).
 pub fn write_radiance(path: &Path, img: &Image, opts: &WriteOptions) -> Result<()> {
+    write_radiance_cancellable(path, img, opts, &Cancel::default())
+}
+
+/// [`write_radiance`] through [`atomic_write_cancellable`]: when `cancel` is cancelled before
+/// the rename, nothing is written and [`Error::Cancelled`] is returned.
+pub fn write_radiance_cancellable(
+    path: &Path,
+    img: &Image,
+    opts: &WriteOptions,
+    cancel: &Cancel,
+) -> Result<()> {
     let fmt = HdrFormat::from_path(path)?;
     if img.width() == 0 || img.height() == 0 {
         return Err(Error::InvalidParameter(format!(
@@ -163,7 +189,7 @@ pub fn write_radiance(path: &Path, img: &Image, opts: &WriteOptions) -> Result<(
             img.height()
         )));
     }
-    atomic_write(path, |tmp| match fmt {
+    atomic_write_cancellable(path, cancel, |tmp| match fmt {
         HdrFormat::Exr => write_exr(tmp, img, opts),
         HdrFormat::Radiance => with_file(tmp, |w| write_rgbe(w, img)),
         HdrFormat::Pfm => with_file(tmp, |w| write_pfm(w, img)),
@@ -473,6 +499,29 @@ mod tests {
             rle_channel(&data[..n], &mut out);
             assert_eq!(unrle(&out, n), &data[..n], "n = {n}");
         }
+    }
+
+    #[test]
+    fn cancelled_write_leaves_nothing() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("a.pfm");
+        let img = Image::new(4, 3, 3);
+        let cancel = Cancel::new();
+        // cancelled while the temporary file is being written: no destination, no temp file
+        let r = write_radiance_cancellable(&p, &img, &WriteOptions::default(), &cancel);
+        assert!(r.is_ok() && p.exists());
+        std::fs::remove_file(&p).unwrap();
+        let r = atomic_write_cancellable(&p, &cancel, |tmp| {
+            std::fs::write(tmp, b"partial").unwrap();
+            cancel.cancel();
+            Ok(())
+        });
+        assert!(matches!(r, Err(Error::Cancelled)), "{r:?}");
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 0);
+        // already cancelled: nothing is attempted
+        let r = write_radiance_cancellable(&p, &img, &WriteOptions::default(), &cancel);
+        assert!(matches!(r, Err(Error::Cancelled)));
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 0);
     }
 
     #[test]
