@@ -315,7 +315,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         if i >= brackets.len() || crate::signal::cancel().is_cancelled() {
             break;
         }
-        let o = process(&a, &brackets[i]);
+        let o = process(&a, &brackets[i], max_memory / at_once as u64);
         *outcomes[i].lock().unwrap() = Some(o);
     };
     std::thread::scope(|s| {
@@ -396,7 +396,8 @@ fn out_path(dir: &Path, b: &[Photo]) -> PathBuf {
     dir.join(stem).with_extension("exr")
 }
 
-fn process(a: &Args, b: &[Photo]) -> Outcome {
+/// Merges one bracket within `budget` bytes (`merge --max-memory`).
+fn process(a: &Args, b: &[Photo], budget: u64) -> Outcome {
     let out = out_path(&a.output, b);
     let preview = out.with_extension("jpg");
     let params = crate::params::params_path(&out);
@@ -405,6 +406,8 @@ fn process(a: &Args, b: &[Photo]) -> Outcome {
         return Outcome::Skipped;
     }
     let mut argv: Vec<std::ffi::OsString> = vec!["merge".into(), "--quiet".into()];
+    argv.push("--max-memory".into());
+    argv.push(budget.to_string().into());
     for p in b {
         argv.push(p.path.clone().into());
     }

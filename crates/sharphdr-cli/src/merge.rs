@@ -74,6 +74,17 @@ pub struct Args {
     /// kernels.json (raw values, size, centroid).
     #[arg(long)]
     pub kernels: Option<PathBuf>,
+    /// Memory budget: a bracket whose estimated peak exceeds it is refused before decoding
+    /// its pixels, with the estimate; within it, frames are kept compact and merged strip by
+    /// strip. Bytes with an optional suffix K, M, G, T (powers of 1024, "iB"/"B" optional).
+    /// Default 4GiB: a quarter of a 16 GiB laptop, leaving room for the system, a browser and
+    /// a second run (seven 24-megapixel frames need about 1.5 GiB).
+    #[arg(long = "max-memory", default_value = "4GiB", value_name = "BYTES")]
+    pub max_memory: String,
+    /// Largest accepted frame, in pixels (width x height): larger frames are refused from
+    /// their header, before decoding (decompression bombs). Default 200000000 (200 MP).
+    #[arg(long = "max-pixels", default_value_t = sharphdr::io::MAX_PIXELS, value_name = "N")]
+    pub max_pixels: usize,
 }
 
 /// `--method`.
@@ -215,7 +226,22 @@ pub fn run(a: Args) -> Result<(), Failure> {
 
     let t_start = Instant::now();
     let t0 = Instant::now();
-    let bracket = io::load_bracket(&a.images, times.as_deref())?;
+    let max_memory = crate::batch::parse_bytes(&a.max_memory).ok_or_else(|| {
+        usage(format!(
+            "--max-memory {:?}: expected a byte count such as 4GiB or 512M",
+            a.max_memory
+        ))
+    })?;
+    let bracket = io::decode::load_bracket_within(
+        &a.images,
+        times.as_deref(),
+        &io::Limits {
+            max_pixels: a.max_pixels,
+            ..io::Limits::default()
+        },
+        Some(max_memory),
+        settings.stages.deblur,
+    )?;
     crate::signal::check()?;
     let decode_ms = t0.elapsed().as_secs_f64() * 1e3;
     rep.record("decode", decode_ms);
@@ -269,6 +295,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         deblur,
         align: settings.align.clone(),
         response: settings.response.clone(),
+        max_memory: Some(max_memory),
     };
     let times_s: Vec<f64> = bracket.frames().iter().map(|f| f.time.0).collect();
     let exifs: Vec<Option<sharphdr::ExifInfo>> =

@@ -1,7 +1,7 @@
 //! A validated exposure bracket: frames of one size, distinct exposures, sorted short to long.
 
 use crate::error::{Error, Result};
-use crate::image::Image;
+use crate::image::Codes;
 use std::path::PathBuf;
 
 /// A duration in seconds (exposure time). Always finite and positive once validated.
@@ -39,9 +39,10 @@ pub struct Frame {
     pub path: PathBuf,
     /// Position in the caller's list of inputs (before sorting by exposure).
     pub index: usize,
-    /// Code values in `[0, 255]` (16-bit input is divided by 257, keeping its precision as
-    /// fractions), one or three channels.
-    pub codes: Image,
+    /// Code values in `[0, 255]`, one or three channels, stored compactly as the decoder's 8-
+    /// or 16-bit samples (16-bit codes read as `v / 257`, keeping their precision as
+    /// fractions); see [`Codes`].
+    pub codes: Codes,
     /// 8 or 16.
     pub bit_depth: u8,
     /// Exposure time.

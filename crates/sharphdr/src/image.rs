@@ -120,8 +120,9 @@ impl Plane<f32> {
 
 /// A planar `f32` image of one (grey) or three (R, G, B) channels, all the same size.
 ///
-/// What the values mean depends on where it is used: code values in `[0, 255]` for decoded
-/// frames ([`crate::bracket::Frame`]), linear scene-referred radiance for results.
+/// What the values mean depends on where it is used: code values in `[0, 255]` for warped
+/// frames (decoded frames keep their compact [`Codes`]), linear scene-referred radiance for
+/// results.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Image {
     pub channels: Vec<Plane<f32>>,
@@ -175,5 +176,200 @@ impl Image {
         } else {
             &self.channels[0]
         }
+    }
+}
+
+/// The stored samples of [`Codes`]: 8-bit or 16-bit, interleaved by pixel.
+#[derive(Clone, Debug, PartialEq)]
+pub enum CodeData {
+    /// 8-bit samples; the code value is the sample itself.
+    U8(Vec<u8>),
+    /// 16-bit samples; the code value is the sample divided by 257 (so 65535 is 255).
+    U16(Vec<u16>),
+}
+
+/// A decoded frame's code values, compact: the decoder's own 8- or 16-bit samples,
+/// interleaved by pixel (`(y * width + x) * n_channels + c`), one or three channels.
+///
+/// This is 4x (8-bit) or 2x (16-bit) smaller than planar `f32` codes; stages read it as `f32`
+/// code values in `[0, 255]` through [`Codes::get`], [`Codes::row_into`], [`Codes::channel`]
+/// or [`Codes::to_image`]: 8-bit samples convert exactly, 16-bit ones as `v as f32 / 257.0`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Codes {
+    width: usize,
+    height: usize,
+    n_channels: usize,
+    data: CodeData,
+}
+
+impl Codes {
+    /// Wraps interleaved samples. Panics if `data` does not hold `width * height *
+    /// n_channels` samples or `n_channels` is not 1 or 3 (a programming error).
+    pub fn new(width: usize, height: usize, n_channels: usize, data: CodeData) -> Self {
+        let len = match &data {
+            CodeData::U8(v) => v.len(),
+            CodeData::U16(v) => v.len(),
+        };
+        assert!(n_channels == 1 || n_channels == 3, "1 or 3 channels");
+        assert_eq!(len, width * height * n_channels, "code data length");
+        Codes {
+            width,
+            height,
+            n_channels,
+            data,
+        }
+    }
+
+    /// Quantises an `f32` code image (values in `[0, 255]`) to `bits` (8 or 16) per sample:
+    /// rounds `v` (8-bit) or `v * 257` (16-bit) to the nearest sample, clamped. Integer codes
+    /// (8-bit) and codes written as `k / 257` (16-bit) round-trip exactly through
+    /// [`Codes::to_image`].
+    pub fn from_image(img: &Image, bits: u8) -> Self {
+        let (w, h, nc) = (img.width(), img.height(), img.n_channels());
+        let at = |i: usize| img.channels[i % nc].data()[i / nc];
+        let data = if bits <= 8 {
+            CodeData::U8(
+                (0..w * h * nc)
+                    .map(|i| at(i).round().clamp(0.0, 255.0) as u8)
+                    .collect(),
+            )
+        } else {
+            CodeData::U16(
+                (0..w * h * nc)
+                    .map(|i| (at(i) * 257.0).round().clamp(0.0, 65535.0) as u16)
+                    .collect(),
+            )
+        };
+        Codes::new(w, h, nc, data)
+    }
+
+    /// Width in pixels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    /// Height in pixels.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+    /// 1 (grey) or 3 (R, G, B).
+    pub fn n_channels(&self) -> usize {
+        self.n_channels
+    }
+    /// Bits per stored sample: 8 or 16.
+    pub fn bits(&self) -> u8 {
+        match self.data {
+            CodeData::U8(_) => 8,
+            CodeData::U16(_) => 16,
+        }
+    }
+    /// The stored samples.
+    pub fn data(&self) -> &CodeData {
+        &self.data
+    }
+    /// Bytes held by the samples.
+    pub fn bytes(&self) -> usize {
+        match &self.data {
+            CodeData::U8(v) => v.len(),
+            CodeData::U16(v) => v.len() * 2,
+        }
+    }
+    /// The channel used for geometry: green for RGB, the only one for grey.
+    pub fn guide_index(&self) -> usize {
+        if self.n_channels >= 3 {
+            1
+        } else {
+            0
+        }
+    }
+
+    /// The code value of channel `c` at pixel (x, y), in `[0, 255]`.
+    #[inline]
+    pub fn get(&self, c: usize, x: usize, y: usize) -> f32 {
+        self.at((y * self.width + x) * self.n_channels + c)
+    }
+
+    /// The code value of the sample at interleaved index `i`.
+    #[inline]
+    pub(crate) fn at(&self, i: usize) -> f32 {
+        match &self.data {
+            CodeData::U8(v) => v[i] as f32,
+            CodeData::U16(v) => v[i] as f32 / 257.0,
+        }
+    }
+
+    /// Writes row `y` of channel `c` as `f32` code values into `out` (length `width`).
+    pub fn row_into(&self, c: usize, y: usize, out: &mut [f32]) {
+        let (w, nc) = (self.width, self.n_channels);
+        let base = y * w * nc + c;
+        match &self.data {
+            CodeData::U8(v) => {
+                for (x, o) in out[..w].iter_mut().enumerate() {
+                    *o = v[base + x * nc] as f32;
+                }
+            }
+            CodeData::U16(v) => {
+                for (x, o) in out[..w].iter_mut().enumerate() {
+                    *o = v[base + x * nc] as f32 / 257.0;
+                }
+            }
+        }
+    }
+
+    /// Channel `c` as a planar `f32` code plane (a new buffer; rows in parallel).
+    pub fn channel(&self, c: usize) -> Plane<f32> {
+        use rayon::prelude::*;
+        let mut p = Plane::<f32>::new(self.width, self.height);
+        p.data_mut()
+            .par_chunks_mut(self.width.max(1))
+            .enumerate()
+            .for_each(|(y, row)| self.row_into(c, y, row));
+        p
+    }
+
+    /// The guide channel ([`Codes::guide_index`]) as an `f32` plane.
+    pub fn guide(&self) -> Plane<f32> {
+        self.channel(self.guide_index())
+    }
+
+    /// Every channel as a planar `f32` [`Image`] of code values (a new buffer, 4 bytes per
+    /// sample).
+    pub fn to_image(&self) -> Image {
+        Image::from_planes((0..self.n_channels).map(|c| self.channel(c)).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// 8-bit codes are exact; 16-bit ones read as v / 257 and round-trip through
+    /// `from_image`; accessors agree with each other.
+    #[test]
+    fn codes_round_trip_and_accessors_agree() {
+        let img = Image::from_planes(
+            (0..3)
+                .map(|c| Plane::from_fn(5, 4, |x, y| ((x * 50 + y * 7 + c * 3) % 256) as f32))
+                .collect(),
+        );
+        let c8 = Codes::from_image(&img, 8);
+        assert_eq!((c8.bits(), c8.bytes(), c8.n_channels()), (8, 60, 3));
+        assert_eq!(c8.to_image(), img);
+        assert_eq!(c8.get(2, 3, 1), img.channels[2].get(3, 1));
+        assert_eq!(c8.guide(), img.channels[1]);
+        let mut row = vec![0.0; 5];
+        c8.row_into(0, 2, &mut row);
+        assert_eq!(row, img.channels[0].row(2));
+
+        let g16 = Plane::from_fn(6, 2, |x, y| (x * 9000 + y * 11) as f32 / 257.0);
+        let c16 = Codes::from_image(&Image::from_planes(vec![g16.clone()]), 16);
+        assert_eq!((c16.bits(), c16.bytes(), c16.guide_index()), (16, 24, 0));
+        assert_eq!(c16.to_image().channels[0], g16);
+        assert_eq!(c16.get(0, 5, 1), (5 * 9000 + 11) as f32 / 257.0);
+        // out of range values are clamped, fractions rounded
+        let odd = Image::from_planes(vec![Plane::from_vec(2, 1, vec![-3.0, 300.7])]);
+        assert_eq!(
+            Codes::from_image(&odd, 8).to_image().channels[0].data(),
+            &[0.0, 255.0]
+        );
     }
 }

@@ -18,8 +18,9 @@
 //! Fractional (16-bit) codes interpolate the per-code tables linearly. Rows run in parallel
 //! (rayon); every pixel is computed independently, so the output does not depend on the
 //! thread count.
+use crate::align::{rigid, Transform};
 use crate::error::{Error, Result};
-use crate::image::{Image, Plane};
+use crate::image::{CodeData, Codes, Image, Plane};
 use crate::response::weights::{self, NoiseModel};
 use crate::response::ResponseCurve;
 use rayon::prelude::*;
@@ -70,81 +71,261 @@ pub fn merge_with(
     crate::response::check_inputs(frames, valid, exposures)?;
     let n = frames.len();
     let nc = frames[0].n_channels();
-    if curve.n_channels() != nc {
-        return Err(Error::InvalidParameter(format!(
-            "the response has {} channel(s), the frames have {nc}",
-            curve.n_channels()
-        )));
-    }
-    if n > 255 {
-        return Err(Error::Bracket(format!(
-            "{n} frames; at most 255 are supported"
-        )));
-    }
+    let tables = Tables::new(curve, exposures, weighting, nc)?;
     let (w, h) = (frames[0].width(), frames[0].height());
-    let gc = if nc == 3 { 1 } else { 0 };
-    // per channel: X(z) = exp(g(z)); per frame and channel: weight(z) without the high taper,
-    // already including t^2 (or t) and normalised so the largest is 1 (f32 range safety)
-    let model = NoiseModel::default();
-    let xs: Vec<[f32; LUT]> = curve
-        .g
+    run_rows(
+        n,
+        nc,
+        w,
+        h,
+        || (),
+        |_, y, merge_row| {
+            let zrows: Vec<&[f32]> = frames
+                .iter()
+                .flat_map(|f| f.channels.iter().map(move |p| p.row(y)))
+                .collect();
+            let vrows: Vec<&[u8]> = valid.iter().map(|v| v.row(y)).collect();
+            merge_row(&zrows, &vrows);
+        },
+        &tables,
+    )
+}
+
+/// Warps and merges in one pass, strip by strip (one output row per task): the frames stay
+/// compact ([`Codes`], unwarped) and each output row reads the warped samples it needs
+/// through [`crate::align::rigid`]'s bilinear kernel, so no warped frame and no validity mask
+/// is ever held in full. `transforms[i]` is frame i's motion against the reference (the
+/// identity for the reference). The result is bit for bit that of
+/// `merge(&warped, &masks, ...)` on the frames warped by [`crate::align::rigid::warp_codes`].
+/// Memory: the output ([`MergeOutput`]) plus, per worker thread, one row of every frame.
+pub fn merge_warped(
+    codes: &[Codes],
+    transforms: &[Transform],
+    exposures: &[f64],
+    curve: &ResponseCurve,
+) -> Result<MergeOutput> {
+    merge_warped_with(codes, transforms, exposures, curve, Weighting::default())
+}
+
+/// [`merge_warped`] with a chosen [`Weighting`].
+pub fn merge_warped_with(
+    codes: &[Codes],
+    transforms: &[Transform],
+    exposures: &[f64],
+    curve: &ResponseCurve,
+    weighting: Weighting,
+) -> Result<MergeOutput> {
+    let n = codes.len();
+    if n == 0 {
+        return Err(Error::Bracket("no frames given".into()));
+    }
+    if transforms.len() != n || exposures.len() != n {
+        return Err(Error::InvalidParameter(format!(
+            "{n} frames but {} transforms and {} exposures; expected one of each per frame",
+            transforms.len(),
+            exposures.len()
+        )));
+    }
+    let (w, h, nc) = (codes[0].width(), codes[0].height(), codes[0].n_channels());
+    for (i, f) in codes.iter().enumerate() {
+        if f.width() != w || f.height() != h || f.n_channels() != nc {
+            return Err(Error::Bracket(format!(
+                "frame {i} is {}x{} with {} channel(s); frame 0 is {w}x{h} with {nc}",
+                f.width(),
+                f.height(),
+                f.n_channels()
+            )));
+        }
+    }
+    if let Some((i, t)) = exposures
         .iter()
-        .map(|g| {
-            let mut t = [0.0f32; LUT];
-            for (z, v) in t.iter_mut().enumerate() {
-                *v = g[z].exp() as f32;
-            }
-            t
-        })
+        .enumerate()
+        .find(|(_, t)| !(t.is_finite() && **t > 0.0))
+    {
+        return Err(Error::InvalidParameter(format!(
+            "exposure {i} is {t}; expected a positive finite relative exposure"
+        )));
+    }
+    let tables = Tables::new(curve, exposures, weighting, nc)?;
+    let mats: Vec<Option<[f64; 6]>> = transforms
+        .iter()
+        .map(|t| (!rigid::is_identity(t)).then(|| rigid::matrix(t, w, h)))
         .collect();
-    let tmax = exposures.iter().cloned().fold(0.0, f64::max);
-    let mut wl: Vec<Vec<[f32; LUT]>> = Vec::with_capacity(n);
-    for &t in exposures {
-        let tr = t / tmax;
-        let per_c = curve
+    run_rows(
+        n,
+        nc,
+        w,
+        h,
+        // per thread: the warped rows (frame-major, then channel) and masks of one output row
+        || (vec![0.0f32; n * nc * w], vec![0u8; n * w]),
+        |(zbuf, vbuf), y, merge_row| {
+            for (i, f) in codes.iter().enumerate() {
+                let zs = &mut zbuf[i * nc * w..(i + 1) * nc * w];
+                let vs = &mut vbuf[i * w..(i + 1) * w];
+                match &mats[i] {
+                    None => {
+                        for (c, z) in zs.chunks_mut(w).enumerate() {
+                            f.row_into(c, y, z);
+                        }
+                        vs.fill(1);
+                    }
+                    Some(m) => {
+                        let mut outs: Vec<&mut [f32]> = zs.chunks_mut(w).collect();
+                        match f.data() {
+                            CodeData::U8(v) => rigid::warp_row(
+                                w,
+                                h,
+                                m,
+                                y,
+                                1,
+                                &|c, k| v[k * nc + c] as f32,
+                                &mut outs,
+                                vs,
+                            ),
+                            CodeData::U16(v) => rigid::warp_row(
+                                w,
+                                h,
+                                m,
+                                y,
+                                1,
+                                &|c, k| v[k * nc + c] as f32 / 257.0,
+                                &mut outs,
+                                vs,
+                            ),
+                        }
+                    }
+                }
+            }
+            let zrows: Vec<&[f32]> = zbuf.chunks(w).collect();
+            let vrows: Vec<&[u8]> = vbuf.chunks(w).collect();
+            merge_row(&zrows, &vrows);
+        },
+        &tables,
+    )
+}
+
+/// The per-code tables of the merge, per frame and channel.
+struct Tables {
+    /// Per channel: X(z) = exp(g(z)).
+    xs: Vec<[f32; LUT]>,
+    /// Per frame and channel: the weight without the high taper, including t^2 (or t),
+    /// normalised so that the largest is 1 (f32 range safety).
+    wl: Vec<Vec<[f32; LUT]>>,
+    /// Per frame and channel: weight x exposure / t (the numerator in one lookup).
+    wxl: Vec<Vec<[f32; LUT]>>,
+    /// The common high-end taper.
+    hi: [f32; LUT],
+    /// Per frame: 1 / t.
+    inv_t: Vec<f32>,
+}
+
+impl Tables {
+    fn new(
+        curve: &ResponseCurve,
+        exposures: &[f64],
+        weighting: Weighting,
+        nc: usize,
+    ) -> Result<Tables> {
+        let n = exposures.len();
+        if curve.n_channels() != nc {
+            return Err(Error::InvalidParameter(format!(
+                "the response has {} channel(s), the frames have {nc}",
+                curve.n_channels()
+            )));
+        }
+        if n > 255 {
+            return Err(Error::Bracket(format!(
+                "{n} frames; at most 255 are supported"
+            )));
+        }
+        let model = NoiseModel::default();
+        let xs: Vec<[f32; LUT]> = curve
             .g
             .iter()
             .map(|g| {
-                let base: Vec<f64> = (0..256)
-                    .map(|z| match weighting {
-                        Weighting::Noise => weights::noise_weight(g, z, &model),
-                        Weighting::HatTimesExposure => weights::hat(z as f64),
-                    })
-                    .collect();
-                let bmax = base.iter().cloned().fold(0.0, f64::max).max(1e-300);
-                let tf = match weighting {
-                    Weighting::Noise => tr * tr,
-                    Weighting::HatTimesExposure => tr,
-                };
-                let mut out = [0.0f32; LUT];
-                for (z, v) in out.iter_mut().enumerate() {
-                    *v = (base[z] / bmax * tf * weights::taper_low(z as f64)) as f32;
+                let mut t = [0.0f32; LUT];
+                for (z, v) in t.iter_mut().enumerate() {
+                    *v = g[z].exp() as f32;
                 }
-                out
+                t
             })
             .collect();
-        wl.push(per_c);
-    }
-    let mut hi = [0.0f32; LUT];
-    for (z, v) in hi.iter_mut().enumerate() {
-        *v = weights::taper_high(z as f64) as f32;
-    }
-    let inv_t: Vec<f32> = exposures.iter().map(|t| (1.0 / t) as f32).collect();
-    // weight x exposure / t per frame and channel: one lookup per sample for the numerator
-    let wxl: Vec<Vec<[f32; LUT]>> = (0..n)
-        .map(|i| {
-            (0..nc)
-                .map(|c| {
-                    let mut t = [0.0f32; LUT];
-                    for (z, v) in t.iter_mut().enumerate() {
-                        *v = ((wl[i][c][z] as f64) * (xs[c][z] as f64) / exposures[i]) as f32;
+        let tmax = exposures.iter().cloned().fold(0.0, f64::max);
+        let mut wl: Vec<Vec<[f32; LUT]>> = Vec::with_capacity(n);
+        for &t in exposures {
+            let tr = t / tmax;
+            let per_c = curve
+                .g
+                .iter()
+                .map(|g| {
+                    let base: Vec<f64> = (0..256)
+                        .map(|z| match weighting {
+                            Weighting::Noise => weights::noise_weight(g, z, &model),
+                            Weighting::HatTimesExposure => weights::hat(z as f64),
+                        })
+                        .collect();
+                    let bmax = base.iter().cloned().fold(0.0, f64::max).max(1e-300);
+                    let tf = match weighting {
+                        Weighting::Noise => tr * tr,
+                        Weighting::HatTimesExposure => tr,
+                    };
+                    let mut out = [0.0f32; LUT];
+                    for (z, v) in out.iter_mut().enumerate() {
+                        *v = (base[z] / bmax * tf * weights::taper_low(z as f64)) as f32;
                     }
-                    t
+                    out
                 })
-                .collect()
+                .collect();
+            wl.push(per_c);
+        }
+        let mut hi = [0.0f32; LUT];
+        for (z, v) in hi.iter_mut().enumerate() {
+            *v = weights::taper_high(z as f64) as f32;
+        }
+        let inv_t: Vec<f32> = exposures.iter().map(|t| (1.0 / t) as f32).collect();
+        let wxl: Vec<Vec<[f32; LUT]>> = (0..n)
+            .map(|i| {
+                (0..nc)
+                    .map(|c| {
+                        let mut t = [0.0f32; LUT];
+                        for (z, v) in t.iter_mut().enumerate() {
+                            *v = ((wl[i][c][z] as f64) * (xs[c][z] as f64) / exposures[i]) as f32;
+                        }
+                        t
+                    })
+                    .collect()
+            })
+            .collect();
+        Ok(Tables {
+            xs,
+            wl,
+            wxl,
+            hi,
+            inv_t,
         })
-        .collect();
+    }
+}
 
+/// The merge's row loop: rows in parallel (rayon), each output row computed from the input
+/// rows that `fill(state, y, consume)` hands to `consume(zrows, vrows)` (`zrows[i * nc + c]`:
+/// frame i, channel c; `vrows[i]`: frame i's validity), with `state` made once per worker by
+/// `init`. Every pixel
+/// is computed independently: the output does not depend on the thread count.
+#[allow(clippy::too_many_arguments)]
+fn run_rows<S, I, F>(
+    n: usize,
+    nc: usize,
+    w: usize,
+    h: usize,
+    init: I,
+    fill: F,
+    t: &Tables,
+) -> Result<MergeOutput>
+where
+    I: Fn() -> S + Sync + Send,
+    F: Fn(&mut S, usize, &mut dyn FnMut(&[&[f32]], &[&[u8]])) + Sync + Send,
+{
+    let gc = if nc == 3 { 1 } else { 0 };
     let mut out: Vec<Vec<f32>> = (0..nc).map(|_| vec![0.0f32; w * h]).collect();
     let mut trusted = vec![0u8; w * h];
     {
@@ -158,74 +339,11 @@ pub fn merge_with(
             rows.push((y, r, tr));
         }
         rows.into_par_iter().for_each_init(
-            || RowScratch::new(n, w),
-            |sc, (y, mut orow, trow)| {
-                // per frame: the common high-end taper (0 where invalid)
-                sc.first.fill(u8::MAX);
-                sc.last.fill(0);
-                sc.any_unclipped.fill(false);
-                for i in 0..n {
-                    let vr = valid[i].row(y);
-                    let srow = &mut sc.s[i * w..(i + 1) * w];
-                    let rows: Vec<&[f32]> = frames[i].channels.iter().map(|p| p.row(y)).collect();
-                    for x in 0..w {
-                        if vr[x] == 0 {
-                            srow[x] = 0.0;
-                            continue;
-                        }
-                        if sc.first[x] == u8::MAX {
-                            sc.first[x] = i as u8;
-                        }
-                        sc.last[x] = i as u8;
-                        let zmax = rows.iter().fold(0.0f32, |m, r| m.max(r[x]));
-                        let v = lookup(&hi, zmax);
-                        srow[x] = v;
-                        if v > 0.0 {
-                            sc.any_unclipped[x] = true;
-                        }
-                    }
-                }
-                sc.best_w.fill(0.0);
-                sc.best_i.fill(u8::MAX);
-                for c in 0..nc {
-                    sc.num.fill(0.0);
-                    sc.den.fill(0.0);
-                    for i in 0..n {
-                        let zr = frames[i].channels[c].row(y);
-                        let srow = &sc.s[i * w..(i + 1) * w];
-                        let (wt_t, wx_t) = (&wl[i][c], &wxl[i][c]);
-                        for x in 0..w {
-                            let s = srow[x];
-                            if s == 0.0 {
-                                continue;
-                            }
-                            let z = zr[x];
-                            let wt = lookup(wt_t, z) * s;
-                            sc.num[x] += lookup(wx_t, z) * s;
-                            sc.den[x] += wt;
-                            if c == gc && wt > sc.best_w[x] {
-                                sc.best_w[x] = wt;
-                                sc.best_i[x] = i as u8;
-                            }
-                        }
-                    }
-                    let o = &mut orow[c];
-                    for x in 0..w {
-                        o[x] = if sc.den[x] > 0.0 {
-                            sc.num[x] / sc.den[x]
-                        } else {
-                            let k = fallback(sc.first[x], sc.last[x], sc.any_unclipped[x], n);
-                            lookup(&xs[c], frames[k].channels[c].row(y)[x]) * inv_t[k]
-                        };
-                    }
-                }
-                for (x, t) in trow.iter_mut().enumerate() {
-                    *t = if sc.best_i[x] == u8::MAX {
-                        fallback(sc.first[x], sc.last[x], sc.any_unclipped[x], n) as u8
-                    } else {
-                        sc.best_i[x]
-                    };
-                }
+            || (RowScratch::new(n, w), init()),
+            |(sc, st), (y, mut orow, trow)| {
+                fill(st, y, &mut |zrows, vrows| {
+                    merge_row(n, nc, gc, w, zrows, vrows, t, sc, &mut orow, trow)
+                });
             },
         );
     }
@@ -234,6 +352,89 @@ pub fn merge_with(
         radiance,
         trusted: Plane::from_vec(w, h, trusted),
     })
+}
+
+/// One output row of the merge from its input rows (see [`run_rows`]).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn merge_row(
+    n: usize,
+    nc: usize,
+    gc: usize,
+    w: usize,
+    zrows: &[&[f32]],
+    vrows: &[&[u8]],
+    t: &Tables,
+    sc: &mut RowScratch,
+    orow: &mut [&mut [f32]],
+    trow: &mut [u8],
+) {
+    // per frame: the common high-end taper (0 where invalid)
+    sc.first.fill(u8::MAX);
+    sc.last.fill(0);
+    sc.any_unclipped.fill(false);
+    for i in 0..n {
+        let vr = vrows[i];
+        let srow = &mut sc.s[i * w..(i + 1) * w];
+        let rows = &zrows[i * nc..(i + 1) * nc];
+        for x in 0..w {
+            if vr[x] == 0 {
+                srow[x] = 0.0;
+                continue;
+            }
+            if sc.first[x] == u8::MAX {
+                sc.first[x] = i as u8;
+            }
+            sc.last[x] = i as u8;
+            let zmax = rows.iter().fold(0.0f32, |m, r| m.max(r[x]));
+            let v = lookup(&t.hi, zmax);
+            srow[x] = v;
+            if v > 0.0 {
+                sc.any_unclipped[x] = true;
+            }
+        }
+    }
+    sc.best_w.fill(0.0);
+    sc.best_i.fill(u8::MAX);
+    for c in 0..nc {
+        sc.num.fill(0.0);
+        sc.den.fill(0.0);
+        for i in 0..n {
+            let zr = zrows[i * nc + c];
+            let srow = &sc.s[i * w..(i + 1) * w];
+            let (wt_t, wx_t) = (&t.wl[i][c], &t.wxl[i][c]);
+            for x in 0..w {
+                let s = srow[x];
+                if s == 0.0 {
+                    continue;
+                }
+                let z = zr[x];
+                let wt = lookup(wt_t, z) * s;
+                sc.num[x] += lookup(wx_t, z) * s;
+                sc.den[x] += wt;
+                if c == gc && wt > sc.best_w[x] {
+                    sc.best_w[x] = wt;
+                    sc.best_i[x] = i as u8;
+                }
+            }
+        }
+        let o = &mut orow[c];
+        for x in 0..w {
+            o[x] = if sc.den[x] > 0.0 {
+                sc.num[x] / sc.den[x]
+            } else {
+                let k = fallback(sc.first[x], sc.last[x], sc.any_unclipped[x], n);
+                lookup(&t.xs[c], zrows[k * nc + c][x]) * t.inv_t[k]
+            };
+        }
+    }
+    for (x, tv) in trow.iter_mut().enumerate() {
+        *tv = if sc.best_i[x] == u8::MAX {
+            fallback(sc.first[x], sc.last[x], sc.any_unclipped[x], n) as u8
+        } else {
+            sc.best_i[x]
+        };
+    }
 }
 
 /// Per-thread row buffers of the merge.
@@ -292,5 +493,157 @@ fn lookup(t: &[f32; LUT], z: f32) -> f32 {
         t[i]
     } else {
         t[i] + (t[i + 1] - t[i]) * f
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::align::rigid::{warp_codes, warp_sampled};
+    use rand::{Rng, SeedableRng};
+
+    /// Random codes over the whole range (0 and 255 included, so that clipped pixels, the
+    /// fallbacks and the tapers are all exercised), odd sizes.
+    fn random_codes(w: usize, h: usize, nc: usize, bits: u8, seed: u64) -> Codes {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let data = if bits == 8 {
+            CodeData::U8((0..w * h * nc).map(|_| rng.gen::<u8>()).collect())
+        } else {
+            CodeData::U16((0..w * h * nc).map(|_| rng.gen::<u16>()).collect())
+        };
+        Codes::new(w, h, nc, data)
+    }
+
+    fn gamma_curve(nc: usize) -> ResponseCurve {
+        let mut t = [0.0; 256];
+        for (z, v) in t.iter_mut().enumerate() {
+            *v = 2.2 * ((z as f64).max(0.5) / 128.0).ln();
+        }
+        ResponseCurve { g: vec![t; nc] }
+    }
+
+    fn bits_of(img: &Image) -> Vec<u32> {
+        img.channels
+            .iter()
+            .flat_map(|p| p.data().iter().map(|v| v.to_bits()))
+            .collect()
+    }
+
+    /// The fused warp + merge is the plain merge of the warped frames, bit for bit (the
+    /// pipeline picks either path by frame size; results must not depend on it), for 8-bit
+    /// RGB and 16-bit grey, with shifts, rotations and the identity; and it does not depend on
+    /// the thread count.
+    #[test]
+    fn merge_warped_is_merge_of_warped_frames_bit_for_bit() {
+        let ts = [
+            Transform {
+                dx: 3.25,
+                dy: -1.5,
+                theta_deg: 0.8,
+            },
+            Transform::default(),
+            Transform {
+                dx: -7.0,
+                dy: 2.0,
+                theta_deg: 0.0,
+            },
+            Transform {
+                dx: 0.4,
+                dy: 0.7,
+                theta_deg: -2.5,
+            },
+        ];
+        let exposures = [0.25, 1.0, 4.0, 16.0];
+        for (nc, bits) in [(3, 8), (1, 16)] {
+            let codes: Vec<Codes> = (0..4)
+                .map(|i| random_codes(61, 47, nc, bits, i as u64 + 10 * bits as u64))
+                .collect();
+            let curve = gamma_curve(nc);
+            let (frames, valid): (Vec<Image>, Vec<Plane<u8>>) =
+                codes.iter().zip(&ts).map(|(c, t)| warp_codes(c, t)).unzip();
+            // some pixels come from outside the frame: the masks matter
+            assert!(valid[0].data().contains(&0) && valid[3].data().contains(&0));
+            let plain = merge(&frames, &valid, &exposures, &curve).unwrap();
+            let fused = merge_warped(&codes, &ts, &exposures, &curve).unwrap();
+            assert_eq!(
+                bits_of(&plain.radiance),
+                bits_of(&fused.radiance),
+                "{nc} {bits}"
+            );
+            assert_eq!(plain.trusted, fused.trusted);
+            for w in [Weighting::HatTimesExposure] {
+                let a = merge_with(&frames, &valid, &exposures, &curve, w).unwrap();
+                let b = merge_warped_with(&codes, &ts, &exposures, &curve, w).unwrap();
+                assert_eq!(bits_of(&a.radiance), bits_of(&b.radiance));
+            }
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let again = pool.install(|| merge_warped(&codes, &ts, &exposures, &curve).unwrap());
+                assert_eq!(bits_of(&again.radiance), bits_of(&fused.radiance));
+            }
+        }
+    }
+
+    /// The subsample the response is recovered from holds exactly the warped frame's values
+    /// and validity at every `step`-th pixel.
+    #[test]
+    fn sampled_warp_is_a_subsample_of_the_warp() {
+        let codes = random_codes(50, 37, 3, 8, 3);
+        for t in [
+            Transform::default(),
+            Transform {
+                dx: 5.5,
+                dy: -3.0,
+                theta_deg: 1.2,
+            },
+        ] {
+            let (full, fm) = warp_codes(&codes, &t);
+            let (sub, sm) = warp_sampled(&codes, &t, 3);
+            assert_eq!((sub.width(), sub.height()), (17, 13));
+            for y in 0..13 {
+                for x in 0..17 {
+                    assert_eq!(sm.get(x, y), fm.get(3 * x, 3 * y));
+                    for c in 0..3 {
+                        assert_eq!(
+                            sub.channels[c].get(x, y).to_bits(),
+                            full.channels[c].get(3 * x, 3 * y).to_bits()
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn merge_warped_refuses_inconsistent_inputs() {
+        let a = random_codes(20, 20, 3, 8, 1);
+        let b = random_codes(21, 20, 3, 8, 2);
+        let c = gamma_curve(3);
+        let t = [Transform::default(); 2];
+        let m = merge_warped(&[a.clone(), b], &t, &[1.0, 2.0], &c)
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("frame 1 is 21x20"), "{m}");
+        assert!(merge_warped(&[a.clone(), a.clone()], &t[..1], &[1.0, 2.0], &c).is_err());
+        assert!(merge_warped(&[a.clone(), a.clone()], &t, &[1.0, 0.0], &c).is_err());
+        assert!(merge_warped(&[a.clone(), a], &t, &[1.0, 2.0], &gamma_curve(1)).is_err());
+    }
+
+    /// The response subsample: every pixel up to 4 MP (the 2000x1500 speed case keeps the
+    /// full-frame path), then the smallest step that fits.
+    #[test]
+    fn response_step_by_size() {
+        use crate::pipeline::{response_step, RESPONSE_MAX_PIXELS};
+        assert_eq!(response_step(2000, 1500), 1);
+        assert_eq!(response_step(3000, 2000), 2);
+        assert_eq!(response_step(6000, 4000), 3);
+        for (w, h) in [(2001, 2000), (6000, 4000), (12000, 9000), (7, 100_000_000)] {
+            let s = response_step(w, h);
+            assert!(w.div_ceil(s) * h.div_ceil(s) <= RESPONSE_MAX_PIXELS);
+            assert!(s == 1 || w.div_ceil(s - 1) * h.div_ceil(s - 1) > RESPONSE_MAX_PIXELS);
+        }
     }
 }

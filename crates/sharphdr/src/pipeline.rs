@@ -1,10 +1,10 @@
 //! `reconstruct()`: every stage in order, every result used.
 
-use crate::align::{self, AlignParams, Transform};
+use crate::align::{self, rigid, AlignParams, Transform};
 use crate::bracket::Bracket;
 use crate::deblur::{self, DeblurInput, DeblurParams, IterationRecord, Kernel};
 use crate::error::{Error, Result};
-use crate::image::{Image, Plane};
+use crate::image::{CodeData, Codes, Image, Plane};
 use crate::merge;
 use crate::progress::{Cancel, Event, Stage};
 use crate::response::{self, ResponseCurve, ResponseParams};
@@ -24,6 +24,10 @@ pub struct Params {
     pub response_in: Option<ResponseCurve>,
     /// Run the joint deblurring after the merge (`None`: the classic result).
     pub deblur: Option<DeblurParams>,
+    /// Memory budget in bytes (`None`, the default: unlimited). A bracket whose estimated
+    /// peak ([`memory_need`]) exceeds it is refused before any stage runs; within it,
+    /// alignment runs as many frames at once as fit. The command line's `--max-memory`.
+    pub max_memory: Option<u64>,
 }
 
 /// What [`reconstruct`] produces.
@@ -49,7 +53,14 @@ pub struct Reconstruction {
     pub warnings: Vec<String>,
 }
 
-/// Runs align -> response -> merge on a loaded bracket (consumed: frames are warped in place).
+/// Runs align -> response -> merge on a loaded bracket (consumed: its frames' memory is
+/// reused or freed as the stages go).
+///
+/// Memory: frames up to [`RESPONSE_MAX_PIXELS`] (and every frame when deblurring) are
+/// warped once into `f32`; larger frames stay compact ([`Codes`]) and are warped strip by
+/// strip inside the merge ([`merge::merge_warped`]), the response recovered from a warped
+/// subsample ([`rigid::warp_sampled`]). With [`Params::max_memory`] the bracket is refused
+/// up front when [`memory_need`] exceeds it.
 pub fn reconstruct(
     bracket: Bracket,
     params: &Params,
@@ -89,7 +100,27 @@ pub fn reconstruct_with(
     }
     let mut timings = Vec::new();
     let mut warnings = Vec::new();
-    let (w, h) = (bracket.width(), bracket.height());
+    let (w, h, nc) = (bracket.width(), bracket.height(), bracket.n_channels());
+    let bits = bracket.frames()[0].codes.bits();
+    let shape = Shape {
+        width: w,
+        height: h,
+        channels: nc,
+        bits,
+        frames: n,
+    };
+    let deblurring = params.deblur.is_some();
+    // the memory budget: refuse before any stage, and pick how many frames align at once
+    let align_at_once = match params.max_memory {
+        None => n,
+        Some(budget) => {
+            check_budget(&shape, deblurring, budget)?;
+            (1..=n)
+                .take_while(|&k| memory_need(&shape, deblurring, k) <= budget)
+                .last()
+                .unwrap_or(1)
+        }
+    };
 
     // ---- align ----
     let t0 = Instant::now();
@@ -98,42 +129,61 @@ pub fn reconstruct_with(
         total: n,
     });
     let mut alignment = vec![Transform::default(); n];
-    let mut valid: Vec<Plane<u8>> = vec![Plane::filled(w, h, 1u8); n];
     if !params.no_align {
-        let ref_grey = bracket.frames()[reference].codes.guide_channel().clone();
-        let estimates: Vec<Result<Transform>> = {
+        let ref_grey = bracket.frames()[reference].codes.guide();
+        // frames in groups of `align_at_once` (each estimate holds a few full-size planes);
+        // every estimate is independent of the others, so the grouping does not change them
+        let order: Vec<usize> = (0..n).filter(|&i| i != reference).collect();
+        for group in order.chunks(align_at_once.max(1)) {
             use rayon::prelude::*;
-            bracket
-                .frames()
+            let estimates: Vec<Result<Transform>> = group
                 .par_iter()
-                .enumerate()
-                .map(|(i, f)| {
-                    if i == reference {
-                        Ok(Transform::default())
-                    } else if cancel.is_cancelled() {
+                .map(|&i| {
+                    if cancel.is_cancelled() {
                         Err(Error::Cancelled)
                     } else {
-                        align::estimate(&ref_grey, f.codes.guide_channel(), &params.align)
+                        let moving = bracket.frames()[i].codes.guide();
+                        align::estimate(&ref_grey, &moving, &params.align)
                     }
                 })
-                .collect()
-        };
-        drop(ref_grey);
-        for (i, e) in estimates.into_iter().enumerate() {
-            alignment[i] = e?;
-        }
-        for (i, f) in bracket.frames_mut().iter_mut().enumerate() {
-            cancel.check()?;
-            if i != reference {
-                let (warped, mask) = align::warp(&f.codes, &alignment[i]);
-                f.codes = warped;
-                valid[i] = mask;
+                .collect();
+            for (&i, e) in group.iter().zip(estimates) {
+                alignment[i] = e?;
             }
+        }
+        drop(ref_grey);
+        for i in 0..n {
             progress(Event::Advance {
                 stage: Stage::Align,
                 done: i + 1,
             });
         }
+    }
+    cancel.check()?;
+    let exposures = bracket.exposures();
+    // move the codes out of the bracket (no copy)
+    let codes: Vec<Codes> = bracket
+        .frames_mut()
+        .iter_mut()
+        .map(|f| std::mem::replace(&mut f.codes, Codes::new(0, 0, 1, CodeData::U8(Vec::new()))))
+        .collect();
+    drop(bracket);
+    // full-frame path (frames up to RESPONSE_MAX_PIXELS, or deblurring): every frame warped
+    // once into f32 (its compact codes dropped as it goes); otherwise the frames stay compact
+    // and unwarped, the response is recovered from a warped subsample and the merge warps
+    // strip by strip. Both paths give the same merge for the same curve (merge_warped's
+    // contract), and a step of 1 samples every pixel: the path does not change results.
+    let step = response_step(w, h);
+    let full = step == 1 || deblurring;
+    let mut warped: Vec<(Image, Plane<u8>)> = Vec::new();
+    let mut compact: Vec<Codes> = Vec::new();
+    if full {
+        for (c, t) in codes.into_iter().zip(&alignment) {
+            cancel.check()?;
+            warped.push(rigid::warp_codes(&c, t));
+        }
+    } else {
+        compact = codes;
     }
     let ms = t0.elapsed().as_secs_f64() * 1e3;
     progress(Event::Finish {
@@ -141,16 +191,7 @@ pub fn reconstruct_with(
         ms,
     });
     timings.push(("align", ms));
-
-    let exposures = bracket.exposures();
-    let frames: Vec<Image> = {
-        // move the codes out of the bracket (no copy)
-        let mut v = Vec::with_capacity(n);
-        for f in bracket.frames_mut() {
-            v.push(std::mem::replace(&mut f.codes, Image::new(0, 0, 1)));
-        }
-        v
-    };
+    let (frames, valid): (Vec<Image>, Vec<Plane<u8>>) = warped.into_iter().unzip();
 
     // ---- response ----
     cancel.check()?;
@@ -161,7 +202,17 @@ pub fn reconstruct_with(
     });
     let curve = match &params.response_in {
         Some(c) => c.clone(),
-        None => response::recover(&frames, &valid, &exposures, reference, &params.response)?,
+        None if full => {
+            response::recover(&frames, &valid, &exposures, reference, &params.response)?
+        }
+        None => {
+            let (sub, sub_valid): (Vec<Image>, Vec<Plane<u8>>) = compact
+                .iter()
+                .zip(&alignment)
+                .map(|(c, t)| rigid::warp_sampled(c, t, step))
+                .unzip();
+            response::recover(&sub, &sub_valid, &exposures, reference, &params.response)?
+        }
     };
     let ms = t0.elapsed().as_secs_f64() * 1e3;
     progress(Event::Finish {
@@ -177,7 +228,12 @@ pub fn reconstruct_with(
         stage: Stage::Merge,
         total: 1,
     });
-    let merged = merge::merge(&frames, &valid, &exposures, &curve)?;
+    let merged = if full {
+        merge::merge(&frames, &valid, &exposures, &curve)?
+    } else {
+        merge::merge_warped(&compact, &alignment, &exposures, &curve)?
+    };
+    drop(compact);
     let ms = t0.elapsed().as_secs_f64() * 1e3;
     progress(Event::Finish {
         stage: Stage::Merge,
@@ -211,6 +267,7 @@ pub fn reconstruct_with(
         }
     };
     drop(frames);
+    drop(valid);
     cancel.check()?;
 
     let max_rot = alignment
@@ -239,4 +296,104 @@ pub fn reconstruct_with(
         timings,
         warnings,
     })
+}
+
+/// The size of a bracket, for [`memory_need`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shape {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// 1 (grey) or 3 (RGB).
+    pub channels: usize,
+    /// Bits per sample: 8 or 16.
+    pub bits: u8,
+    /// Number of frames.
+    pub frames: usize,
+}
+
+/// Frames of at most this many pixels take the full-frame path (warped once into `f32`, the
+/// response recovered from every pixel); larger frames stay compact and are warped strip by
+/// strip in the merge, the response recovered from a warped subsample of at most this many
+/// pixels (the sampler takes about 400 000 candidates from a grid anyway). 4 megapixels:
+/// the 2000x1500 frames of the speed target take the full-frame path.
+pub const RESPONSE_MAX_PIXELS: usize = 4_000_000;
+
+/// The subsampling step of the response recovery for a `w` x `h` frame: the smallest step
+/// whose grid has at most [`RESPONSE_MAX_PIXELS`] pixels (1: every pixel).
+pub fn response_step(w: usize, h: usize) -> usize {
+    let mut s = 1;
+    while w.div_ceil(s) * h.div_ceil(s) > RESPONSE_MAX_PIXELS {
+        s += 1;
+    }
+    s
+}
+
+/// Refuses a bracket of `shape` whose estimated peak ([`memory_need`] with one frame aligned
+/// at a time) exceeds `budget` bytes, with an [`Error::Bracket`] that gives both and how to
+/// raise the budget.
+pub fn check_budget(shape: &Shape, deblur: bool, budget: u64) -> Result<()> {
+    let need = memory_need(shape, deblur, 1);
+    if need <= budget {
+        return Ok(());
+    }
+    Err(Error::Bracket(format!(
+        "{} frames of {}x{} ({} channel(s), {}-bit) need about {} MiB, above the memory \
+         budget of {} MiB; raise it with --max-memory{}",
+        shape.frames,
+        shape.width,
+        shape.height,
+        shape.channels,
+        shape.bits,
+        need.div_ceil(1 << 20),
+        budget >> 20,
+        if deblur {
+            " or merge without deblurring (its full-frame solves need most of it)"
+        } else {
+            ""
+        }
+    )))
+}
+
+/// Fixed overhead of a run (binary, thread stacks, allocator slack, decoder scratch), bytes.
+const BASE_BYTES: u64 = 96 << 20;
+/// Working memory of one alignment estimate per pixel of the frame (the moving guide plane,
+/// its cleaned copies and pyramids of both planes), bytes; measured about 13 on 24 MP.
+const ALIGN_BYTES_PER_PIXEL: u64 = 16;
+/// Working memory of the joint deblurring per `f32` frame-sized image (latent image,
+/// gradients, conjugate-gradient vectors, FFT buffers): a conservative multiple.
+const DEBLUR_F32_IMAGES: u64 = 12;
+
+/// The estimated peak memory of [`reconstruct`] and the writing of its result, in bytes,
+/// for a bracket of `shape`, with `align_at_once` frames aligned in parallel: the largest of
+/// the decode, align, response, merge (and deblur) and write phases, plus a fixed overhead.
+/// An estimate (within about 25 % of the measured peak RSS on 5 x 6 MP and 7 x 24 MP
+/// brackets), used for the `max_memory` budget.
+pub fn memory_need(shape: &Shape, deblur: bool, align_at_once: usize) -> u64 {
+    let p = shape.width as u64 * shape.height as u64;
+    let n = shape.frames as u64;
+    let nc = shape.channels as u64;
+    let f32_frame = p * nc * 4;
+    let codes = n * p * nc * (shape.bits as u64 / 8).max(1);
+    // decoding: the frames plus one decoder buffer per frame in flight (16-bit, alpha)
+    let decode = codes + codes / n.max(1);
+    let align = codes + 4 * p + align_at_once.max(1) as u64 * ALIGN_BYTES_PER_PIXEL * p;
+    let out = f32_frame + p; // radiance + trusted map
+    let write = 3 * f32_frame; // radiance, EXR/preview buffers
+    let step = response_step(shape.width, shape.height) as u64;
+    let work = if step == 1 || deblur {
+        // every frame warped in f32 with its mask, the flatness map, the output
+        let frames = n * (f32_frame + p);
+        let mut m = frames + 12 * p + out;
+        if deblur {
+            m += DEBLUR_F32_IMAGES * f32_frame;
+        }
+        m
+    } else {
+        let sub = p.div_ceil(step * step);
+        let response = codes + n * sub * (nc * 4 + 1) + 12 * sub;
+        response.max(codes + out)
+    };
+    BASE_BYTES + decode.max(align).max(work).max(write)
 }

@@ -146,7 +146,9 @@ fn frobisher_jpegs_have_exif_exposure_aperture_iso() {
         assert_eq!(e.f_number, Some(8.0));
         assert_eq!(e.iso, Some(100.0));
         assert_eq!(f.codes.n_channels(), 3);
-        let max = f.codes.channels[1]
+        let max = f
+            .codes
+            .channel(1)
             .data()
             .iter()
             .fold(0f32, |a, &v| a.max(v));
@@ -198,7 +200,7 @@ fn sixteen_bit_png_and_tiff_keep_their_precision() {
         let f = io::load_frame(&p, Some(Seconds(1.0))).unwrap();
         assert_eq!(f.bit_depth, 16, "{name}");
         assert_eq!((f.codes.width(), f.codes.height()), (20, 10));
-        for (c, plane) in f.codes.channels.iter().enumerate() {
+        for (c, plane) in f.codes.to_image().channels.iter().enumerate() {
             for y in 0..10 {
                 for x in 0..20 {
                     let want = img.get_pixel(x, y).0[c] as f32 / 257.0;
@@ -216,7 +218,7 @@ fn sixteen_bit_png_and_tiff_keep_their_precision() {
     grey.save(&p).unwrap();
     let f = io::load_frame(&p, Some(Seconds(1.0))).unwrap();
     assert_eq!((f.codes.n_channels(), f.bit_depth), (1, 16));
-    assert_eq!(f.codes.channels[0].get(4, 2), 4.0);
+    assert_eq!(f.codes.channel(0).get(4, 2), 4.0);
 }
 
 #[test]
@@ -229,7 +231,7 @@ fn alpha_is_dropped_and_grey_stays_grey() {
     la.save(&p).unwrap();
     let f = io::load_frame(&p, Some(Seconds(1.0))).unwrap();
     assert_eq!((f.codes.n_channels(), f.bit_depth), (1, 8));
-    assert_eq!(f.codes.channels[0].get(3, 2), 32.0);
+    assert_eq!(f.codes.channel(0).get(3, 2), 32.0);
 
     let rgba = image::RgbaImage::from_fn(8, 8, |x, y| image::Rgba([x as u8, y as u8, 200, 9]));
     let p = dir.path().join("rgba.png");
@@ -238,9 +240,9 @@ fn alpha_is_dropped_and_grey_stays_grey() {
     assert_eq!(f.codes.n_channels(), 3);
     assert_eq!(
         [
-            f.codes.channels[0].get(5, 6),
-            f.codes.channels[1].get(5, 6),
-            f.codes.channels[2].get(5, 6)
+            f.codes.channel(0).get(5, 6),
+            f.codes.channel(1).get(5, 6),
+            f.codes.channel(2).get(5, 6)
         ],
         [5.0, 6.0, 200.0]
     );

@@ -5,7 +5,7 @@
 //! `A = [[cos t, sin t], [-sin t, cos t]]`.
 
 use super::Transform;
-use crate::image::{Image, Plane};
+use crate::image::{CodeData, Codes, Image, Plane};
 use rayon::prelude::*;
 
 /// The affine map p -> `A (p - c) + c + (dx, dy)` of `t` for a `w` x `h` image, as
@@ -67,63 +67,127 @@ pub fn warp(img: &Image, t: &Transform) -> (Image, Plane<u8>) {
     if is_identity(t) {
         return (img.clone(), Plane::filled(w, h, 1u8));
     }
+    let src: Vec<&[f32]> = img.channels.iter().map(|p| p.data()).collect();
+    let nc = src.len();
+    warp_into(w, h, nc, t, 1, &|c, i| src[c][i])
+}
+
+/// [`warp`] of compact codes: the same values, bit for bit, as
+/// `warp(&codes.to_image(), t)`, without the `f32` copy of the unwarped frame.
+pub fn warp_codes(codes: &Codes, t: &Transform) -> (Image, Plane<u8>) {
+    warp_sampled(codes, t, 1)
+}
+
+/// [`warp_codes`] on a grid of every `step`-th pixel: output pixel (x, y) of the
+/// `ceil(w / step)` x `ceil(h / step)` result is the warped frame's pixel
+/// `(step x, step y)`, with its validity. Point samples, not averages: each value is
+/// exactly the one [`warp_codes`] gives at that pixel (a subsample for the response
+/// recovery). `step` 0 is taken as 1.
+pub fn warp_sampled(codes: &Codes, t: &Transform, step: usize) -> (Image, Plane<u8>) {
+    let step = step.max(1);
+    let (w, h, nc) = (codes.width(), codes.height(), codes.n_channels());
+    if is_identity(t) {
+        let (wd, hd) = (w.div_ceil(step), h.div_ceil(step));
+        let chans = (0..nc)
+            .map(|c| Plane::from_fn(wd, hd, |x, y| codes.get(c, x * step, y * step)))
+            .collect();
+        return (Image::from_planes(chans), Plane::filled(wd, hd, 1u8));
+    }
+    match codes.data() {
+        CodeData::U8(v) => warp_into(w, h, nc, t, step, &|c, i| v[i * nc + c] as f32),
+        CodeData::U16(v) => warp_into(w, h, nc, t, step, &|c, i| v[i * nc + c] as f32 / 257.0),
+    }
+}
+
+/// The shared kernel of the full-frame warps: a `w` x `h` source read through
+/// `get(channel, pixel index)`, sampled at every `step`-th output pixel.
+fn warp_into<F: Fn(usize, usize) -> f32 + Sync>(
+    w: usize,
+    h: usize,
+    nc: usize,
+    t: &Transform,
+    step: usize,
+    get: &F,
+) -> (Image, Plane<u8>) {
+    let (wd, hd) = (w.div_ceil(step), h.div_ceil(step));
     let m = matrix(t, w, h);
-    let nc = img.channels.len();
-    let mut mask = Plane::<u8>::new(w, h);
-    let mut outs: Vec<Plane<f32>> = (0..nc).map(|_| Plane::new(w, h)).collect();
+    let mut mask = Plane::<u8>::new(wd, hd);
+    let mut outs: Vec<Plane<f32>> = (0..nc).map(|_| Plane::new(wd, hd)).collect();
     // one pass over the pixels for the mask and every channel: rows in parallel, each row
     // writes its own slice of every output
     let mut rows: Vec<(&mut [u8], Vec<&mut [f32]>)> = {
         let mut chans: Vec<std::slice::ChunksMut<'_, f32>> = outs
             .iter_mut()
-            .map(|p| p.data_mut().chunks_mut(w.max(1)))
+            .map(|p| p.data_mut().chunks_mut(wd.max(1)))
             .collect();
         mask.data_mut()
-            .chunks_mut(w.max(1))
+            .chunks_mut(wd.max(1))
             .map(|mrow| (mrow, chans.iter_mut().map(|c| c.next().unwrap()).collect()))
             .collect()
     };
-    let src: Vec<&[f32]> = img.channels.iter().map(|p| p.data()).collect();
-    const EPS: f64 = 1e-6;
-    let (wmax, hmax) = (w as f64 - 1.0, h as f64 - 1.0);
     rows.par_iter_mut()
         .enumerate()
         .for_each(|(y, (mrow, crow))| {
-            let yf = y as f64;
-            let (bx, by) = (m[1] * yf + m[2], m[4] * yf + m[5]);
-            for x in 0..w {
-                let xf = x as f64;
-                let sx = m[0] * xf + bx;
-                let sy = m[3] * xf + by;
-                if !(sx >= -EPS && sy >= -EPS && sx <= wmax + EPS && sy <= hmax + EPS) {
-                    continue; // outputs hold 0, mask 0
-                }
-                let sx = sx.clamp(0.0, wmax);
-                let sy = sy.clamp(0.0, hmax);
-                // truncation is floor for non-negative values
-                let x0 = (sx as usize).min(w.saturating_sub(2));
-                let y0 = (sy as usize).min(h.saturating_sub(2));
-                let fx = (sx - x0 as f64) as f32;
-                let fy = (sy - y0 as f64) as f32;
-                let x1 = (x0 + 1).min(w - 1);
-                let y1 = (y0 + 1).min(h - 1);
-                let (i00, i01, i10, i11) = (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
-                mrow[x] = 1;
-                for (c, d) in src.iter().enumerate() {
-                    let (a, b, cc, e) = (d[i00], d[i01], d[i10], d[i11]);
-                    // fx = 0 (fy = 0) returns the left (top) value exactly
-                    let top = if fx == 0.0 { a } else { a + (b - a) * fx };
-                    let bot = if fx == 0.0 { cc } else { cc + (e - cc) * fx };
-                    crow[c][x] = if fy == 0.0 {
-                        top
-                    } else {
-                        top + (bot - top) * fy
-                    };
-                }
-            }
+            warp_row(w, h, &m, y * step, step, get, crow, mrow);
         });
     drop(rows);
     (Image { channels: outs }, mask)
+}
+
+/// One output row `y` of a warp with matrix `m` ([`matrix`]) of a `w` x `h` source read
+/// through `get(channel, pixel index)`: output pixels `x = j * step` for `j` in
+/// `0..mask.len()`, channel c into `outs[c][j]`, validity into `mask[j]` (outside: value 0,
+/// mask 0). Every warp of this module computes its samples here, so they agree bit for bit.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(crate) fn warp_row<F: Fn(usize, usize) -> f32, O: AsMut<[f32]>>(
+    w: usize,
+    h: usize,
+    m: &[f64; 6],
+    y: usize,
+    step: usize,
+    get: &F,
+    outs: &mut [O],
+    mask: &mut [u8],
+) {
+    const EPS: f64 = 1e-6;
+    let (wmax, hmax) = (w as f64 - 1.0, h as f64 - 1.0);
+    let yf = y as f64;
+    let (bx, by) = (m[1] * yf + m[2], m[4] * yf + m[5]);
+    for j in 0..mask.len() {
+        let xf = (j * step) as f64;
+        let sx = m[0] * xf + bx;
+        let sy = m[3] * xf + by;
+        if !(sx >= -EPS && sy >= -EPS && sx <= wmax + EPS && sy <= hmax + EPS) {
+            mask[j] = 0;
+            for o in outs.iter_mut() {
+                o.as_mut()[j] = 0.0;
+            }
+            continue;
+        }
+        let sx = sx.clamp(0.0, wmax);
+        let sy = sy.clamp(0.0, hmax);
+        // truncation is floor for non-negative values
+        let x0 = (sx as usize).min(w.saturating_sub(2));
+        let y0 = (sy as usize).min(h.saturating_sub(2));
+        let fx = (sx - x0 as f64) as f32;
+        let fy = (sy - y0 as f64) as f32;
+        let x1 = (x0 + 1).min(w - 1);
+        let y1 = (y0 + 1).min(h - 1);
+        let (i00, i01, i10, i11) = (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
+        mask[j] = 1;
+        for (c, o) in outs.iter_mut().enumerate() {
+            let (a, b, cc, e) = (get(c, i00), get(c, i01), get(c, i10), get(c, i11));
+            // fx = 0 (fy = 0) returns the left (top) value exactly
+            let top = if fx == 0.0 { a } else { a + (b - a) * fx };
+            let bot = if fx == 0.0 { cc } else { cc + (e - cc) * fx };
+            o.as_mut()[j] = if fy == 0.0 {
+                top
+            } else {
+                top + (bot - top) * fy
+            };
+        }
+    }
 }
 
 /// Warps one plane (bilinear), NaN where the sample falls outside. Used by the estimator.
@@ -175,4 +239,52 @@ pub fn rotate_nearest_nan(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
             }
         });
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The warp of compact codes is the warp of their `f32` form, bit for bit (8- and 16-bit,
+    /// identity included), and leaves 0 with mask 0 outside.
+    #[test]
+    fn warp_codes_matches_warp_of_f32_codes() {
+        let (w, h) = (33, 21);
+        let u8s: Vec<u8> = (0..w * h * 3).map(|i| ((i * 37) % 256) as u8).collect();
+        let u16s: Vec<u16> = (0..w * h).map(|i| ((i * 7919) % 65536) as u16).collect();
+        let codes = [
+            Codes::new(w, h, 3, CodeData::U8(u8s)),
+            Codes::new(w, h, 1, CodeData::U16(u16s)),
+        ];
+        for c in &codes {
+            for t in [
+                Transform::default(),
+                Transform {
+                    dx: 2.5,
+                    dy: -4.25,
+                    theta_deg: 1.7,
+                },
+            ] {
+                let (a, am) = warp(&c.to_image(), &t);
+                let (b, bm) = warp_codes(c, &t);
+                assert_eq!(am, bm);
+                for (pa, pb) in a.channels.iter().zip(&b.channels) {
+                    let ba: Vec<u32> = pa.data().iter().map(|v| v.to_bits()).collect();
+                    let bb: Vec<u32> = pb.data().iter().map(|v| v.to_bits()).collect();
+                    assert_eq!(ba, bb);
+                }
+                if !is_identity(&t) {
+                    let outside = bm.data().iter().filter(|&&m| m == 0).count();
+                    assert!(outside > 0);
+                    for (i, &m) in bm.data().iter().enumerate() {
+                        if m == 0 {
+                            assert!(b.channels.iter().all(|p| p.data()[i] == 0.0));
+                        }
+                    }
+                } else {
+                    assert_eq!(b, c.to_image());
+                }
+            }
+        }
+    }
 }

@@ -2,12 +2,13 @@
 //!
 //! A file is read once into memory; its format is recognised by its first bytes (not by its
 //! extension), its EXIF parsed from the same bytes, and its pixels decoded by the `image`
-//! crate straight into an interleaved byte buffer, which is then split into planar `f32` code
-//! values in parallel (one pass, no further copies). Alpha is dropped (grey + alpha gives
-//! grey). EXIF orientation is ignored: the frames of a bracket share it.
+//! crate straight into an interleaved buffer that the frame then keeps as its [`Codes`] (8-bit:
+//! the decoder's buffer itself, no copy; 16-bit: one conversion to `u16`). Alpha is dropped
+//! (grey + alpha gives grey). EXIF orientation is ignored: the frames of a bracket share it.
+//! Size limits ([`Limits`]) are checked from the header, before the pixel buffer exists.
 use crate::bracket::{Bracket, Frame, Seconds, TimeSource};
 use crate::error::{Error, Result};
-use crate::image::{Image, Plane};
+use crate::image::{CodeData, Codes, Image};
 use crate::io::exif::{parse_exif, ExifRecord, ExifTime};
 use image::{ColorType, ImageDecoder};
 use rayon::prelude::*;
@@ -150,9 +151,78 @@ fn decode_error(path: &Path, fmt: Format, e: image::ImageError) -> Error {
     }
 }
 
-/// Decodes a JPEG, PNG or TIFF held in `bytes` into code values in `[0, 255]` (16-bit
-/// divided by 257) and its bit depth (8 or 16). `path` is only used in messages.
+/// Decodes a JPEG, PNG or TIFF held in `bytes` into planar `f32` code values in `[0, 255]`
+/// (16-bit divided by 257) and its bit depth (8 or 16). `path` is only used in messages.
+/// [`decode_compact`] keeps the decoder's own samples instead (4x or 2x smaller).
 pub fn decode_codes(path: &Path, bytes: &[u8], limits: &Limits) -> Result<(Image, u8)> {
+    let codes = decode_compact(path, bytes, limits)?;
+    let bits = codes.bits();
+    Ok((codes.to_image(), bits))
+}
+
+/// What a file's header says about its pixels, read before any pixel is decoded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Header {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Channels kept after decoding: 1 (grey) or 3 (RGB); alpha is dropped.
+    pub channels: usize,
+    /// Bits per sample: 8 or 16.
+    pub bits: u8,
+}
+
+impl Header {
+    /// Bytes the decoded frame holds in memory as [`Codes`] (the decoder's own samples, alpha
+    /// dropped).
+    pub fn decoded_bytes(&self) -> u64 {
+        self.width as u64 * self.height as u64 * self.channels as u64 * (self.bits as u64 / 8)
+    }
+}
+
+/// Reads the header of the image file at `path` (format from its first bytes) and checks it
+/// against `limits`, without decoding pixels: only the first bytes of the file and the
+/// format's header are read. Errors name the file; a file that passes may still fail to
+/// decode (truncated or corrupt data).
+pub fn probe(path: &Path, limits: &Limits) -> Result<Header> {
+    use std::io::{BufReader, Read, Seek};
+    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut head = Vec::with_capacity(8);
+    (&mut f)
+        .take(8)
+        .read_to_end(&mut head)
+        .map_err(|e| Error::io(path, e))?;
+    let fmt = sniff(path, &head)?;
+    f.rewind().map_err(|e| Error::io(path, e))?;
+    let r = BufReader::new(f);
+    let err = |e| decode_error(path, fmt, e);
+    match fmt {
+        Format::Jpeg => header_of(
+            path,
+            &image::codecs::jpeg::JpegDecoder::new(r).map_err(err)?,
+            limits,
+            fmt,
+        ),
+        Format::Png => header_of(
+            path,
+            &image::codecs::png::PngDecoder::new(r).map_err(err)?,
+            limits,
+            fmt,
+        ),
+        Format::Tiff => header_of(
+            path,
+            &image::codecs::tiff::TiffDecoder::new(r).map_err(err)?,
+            limits,
+            fmt,
+        ),
+    }
+}
+
+/// Decodes a JPEG, PNG or TIFF held in `bytes` into [`Codes`]: the decoder's 8- or 16-bit
+/// samples, interleaved, alpha dropped. The size limits are checked from the header, before
+/// the pixel buffer is allocated. `path` is only used in messages.
+pub fn decode_compact(path: &Path, bytes: &[u8], limits: &Limits) -> Result<Codes> {
     let fmt = sniff(path, bytes)?;
     if fmt == Format::Jpeg && !jpeg_is_complete(bytes) {
         return Err(Error::input(
@@ -184,12 +254,8 @@ pub fn decode_codes(path: &Path, bytes: &[u8], limits: &Limits) -> Result<(Image
     }
 }
 
-fn decode_with(
-    path: &Path,
-    mut dec: impl ImageDecoder,
-    limits: &Limits,
-    fmt: Format,
-) -> Result<(Image, u8)> {
+/// The header's size and pixel layout, checked against `limits`.
+fn header_of(path: &Path, dec: &impl ImageDecoder, limits: &Limits, fmt: Format) -> Result<Header> {
     let (w, h) = dec.dimensions();
     let (w, h) = (w as usize, h as usize);
     if w < limits.min_side || h < limits.min_side {
@@ -205,21 +271,18 @@ fn decode_with(
         return Err(Error::input(
             path,
             format!(
-                "image is {w}x{h} = {} pixels, above the limit of {} pixels",
+                "image is {w}x{h} = {} pixels, above the limit of {} pixels (a safeguard \
+                 against decompression bombs; raise it with --max-pixels)",
                 w.saturating_mul(h),
                 limits.max_pixels
             ),
         ));
     }
-    let (n_in, n_out, bits) = match dec.color_type() {
-        ColorType::L8 => (1, 1, 8),
-        ColorType::La8 => (2, 1, 8),
-        ColorType::Rgb8 => (3, 3, 8),
-        ColorType::Rgba8 => (4, 3, 8),
-        ColorType::L16 => (1, 1, 16),
-        ColorType::La16 => (2, 1, 16),
-        ColorType::Rgb16 => (3, 3, 16),
-        ColorType::Rgba16 => (4, 3, 16),
+    let (channels, bits) = match dec.color_type() {
+        ColorType::L8 | ColorType::La8 => (1, 8),
+        ColorType::Rgb8 | ColorType::Rgba8 => (3, 8),
+        ColorType::L16 | ColorType::La16 => (1, 16),
+        ColorType::Rgb16 | ColorType::Rgba16 => (3, 16),
         other => {
             return Err(Error::input(
                 path,
@@ -230,6 +293,23 @@ fn decode_with(
             ))
         }
     };
+    Ok(Header {
+        width: w,
+        height: h,
+        channels,
+        bits,
+    })
+}
+
+fn decode_with(
+    path: &Path,
+    mut dec: impl ImageDecoder,
+    limits: &Limits,
+    fmt: Format,
+) -> Result<Codes> {
+    let hd = header_of(path, &dec, limits, fmt)?;
+    let (w, h, n_out) = (hd.width, hd.height, hd.channels);
+    let n_in = dec.color_type().channel_count() as usize;
     // the decoder's own allocation limit: the output buffer plus generous working room
     let mut il = image::Limits::default();
     let cap = u32::try_from(limits.max_pixels).unwrap_or(u32::MAX);
@@ -243,60 +323,36 @@ fn decode_with(
     let mut buf = vec![0u8; total];
     dec.read_image(&mut buf)
         .map_err(|e| decode_error(path, fmt, e))?;
-
-    let mut planes: Vec<Vec<f32>> = (0..n_out).map(|_| vec![0f32; w * h]).collect();
-    let bpp = n_in * (bits as usize / 8);
-    let row_in = w * bpp;
-    // one row per task: deterministic (pure element-wise), parallel when a single frame is
-    // decoded, harmless when frames are already decoded in parallel
-    if bits == 8 {
-        let lut: [f32; 256] = std::array::from_fn(|i| i as f32);
-        convert(&mut planes, &buf, w, row_in, |src, x, c| {
-            lut[src[x * n_in + c] as usize]
-        });
+    let data = if hd.bits == 8 {
+        // the decoder's buffer is kept as it is (alpha squeezed out in place)
+        if n_in != n_out {
+            drop_alpha(&mut buf, n_in, n_out);
+        }
+        CodeData::U8(buf)
     } else {
-        convert(&mut planes, &buf, w, row_in, |src, x, c| {
-            let o = (x * n_in + c) * 2;
-            u16::from_ne_bytes([src[o], src[o + 1]]) as f32 / 257.0
-        });
-    }
-    let planes = planes
-        .into_iter()
-        .map(|p| Plane::from_vec(w, h, p))
-        .collect();
-    Ok((Image::from_planes(planes), bits))
+        let bpp = n_in * 2;
+        let mut v = Vec::with_capacity(w * h * n_out);
+        for px in buf.chunks_exact(bpp) {
+            for c in 0..n_out {
+                v.push(u16::from_ne_bytes([px[2 * c], px[2 * c + 1]]));
+            }
+        }
+        drop(buf);
+        CodeData::U16(v)
+    };
+    Ok(Codes::new(w, h, n_out, data))
 }
 
-fn convert(
-    planes: &mut [Vec<f32>],
-    buf: &[u8],
-    w: usize,
-    row_in: usize,
-    get: impl Fn(&[u8], usize, usize) -> f32 + Sync,
-) {
-    match planes {
-        [g] => g
-            .par_chunks_mut(w)
-            .zip(buf.par_chunks(row_in))
-            .for_each(|(g, src)| {
-                for (x, v) in g.iter_mut().enumerate() {
-                    *v = get(src, x, 0);
-                }
-            }),
-        [r, g, b] => r
-            .par_chunks_mut(w)
-            .zip(g.par_chunks_mut(w))
-            .zip(b.par_chunks_mut(w))
-            .zip(buf.par_chunks(row_in))
-            .for_each(|(((r, g), b), src)| {
-                for x in 0..w {
-                    r[x] = get(src, x, 0);
-                    g[x] = get(src, x, 1);
-                    b[x] = get(src, x, 2);
-                }
-            }),
-        _ => unreachable!("1 or 3 output channels"),
+/// Keeps the first `n_out` of every `n_in` samples, in place, and shrinks the buffer.
+fn drop_alpha(buf: &mut Vec<u8>, n_in: usize, n_out: usize) {
+    let px = buf.len() / n_in;
+    for i in 0..px {
+        for c in 0..n_out {
+            buf[i * n_out + c] = buf[i * n_in + c];
+        }
     }
+    buf.truncate(px * n_out);
+    buf.shrink_to_fit();
 }
 
 fn file_name(path: &Path) -> String {
@@ -325,7 +381,8 @@ pub fn load_frame_with(path: &Path, time: Option<Seconds>, limits: &Limits) -> R
         }
     }
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let (codes, bit_depth) = decode_codes(path, &bytes, limits)?;
+    let codes = decode_compact(path, &bytes, limits)?;
+    let bit_depth = codes.bits();
     let exif = parse_exif(&bytes);
     let (time, time_source, exif) = match (time, exif) {
         (Some(t), exif) => (t, TimeSource::Given, exif.ok().flatten().map(|r| r.info)),
@@ -401,6 +458,39 @@ pub fn load_bracket_with(
     Bracket::new(frames)
 }
 
+/// [`load_bracket_with`] within a memory budget: every file's header is read first
+/// ([`probe`], in parallel) and, when `max_memory` is given, the bracket is refused before
+/// any pixel is decoded if the pipeline's estimated peak for it
+/// ([`crate::pipeline::check_budget`], with `deblur` for the joint deblurring) exceeds it.
+/// Header errors are reported in the order of `paths`, as in [`load_bracket_with`].
+pub fn load_bracket_within(
+    paths: &[PathBuf],
+    times: Option<&[Seconds]>,
+    limits: &Limits,
+    max_memory: Option<u64>,
+    deblur: bool,
+) -> Result<Bracket> {
+    if let (Some(budget), false) = (max_memory, paths.is_empty()) {
+        let heads: Vec<Result<Header>> = paths.par_iter().map(|p| probe(p, limits)).collect();
+        let heads = heads.into_iter().collect::<Result<Vec<Header>>>()?;
+        // the largest frame stands for all (frames of different sizes are refused later)
+        let big = heads
+            .iter()
+            .max_by_key(|h| h.decoded_bytes())
+            .copied()
+            .unwrap_or(heads[0]);
+        let shape = crate::pipeline::Shape {
+            width: big.width,
+            height: big.height,
+            channels: big.channels,
+            bits: big.bits,
+            frames: heads.len(),
+        };
+        crate::pipeline::check_budget(&shape, deblur, budget)?;
+    }
+    load_bracket_with(paths, times, limits)
+}
+
 /// Sets each frame's `exposure` from its time, aperture and ISO relative to `frames[0]`.
 fn apply_relative_exposure(frames: &mut [Frame]) {
     let all_exif = frames.iter().all(|f| f.time_source != TimeSource::Given);
@@ -452,5 +542,113 @@ mod tests {
         assert!(jpeg_is_complete(&good));
         assert!(!jpeg_is_complete(&good[..good.len() - 2]));
         assert!(!jpeg_is_complete(&good[..10]));
+    }
+
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = !0u32;
+        for &b in bytes {
+            c ^= b as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+
+    /// A 100-byte PNG whose header declares `w` x `h` RGB pixels (a decompression bomb: the
+    /// data is one empty deflate block).
+    fn bomb_png(w: u32, h: u32) -> Vec<u8> {
+        let mut v = b"\x89PNG\r\n\x1a\n".to_vec();
+        let mut chunk = |kind: &[u8], data: &[u8]| {
+            v.extend_from_slice(&(data.len() as u32).to_be_bytes());
+            let mut body = kind.to_vec();
+            body.extend_from_slice(data);
+            v.extend_from_slice(&body);
+            v.extend_from_slice(&crc32(&body).to_be_bytes());
+        };
+        let mut ihdr = Vec::new();
+        ihdr.extend_from_slice(&w.to_be_bytes());
+        ihdr.extend_from_slice(&h.to_be_bytes());
+        ihdr.extend_from_slice(&[8, 2, 0, 0, 0]);
+        chunk(b"IHDR", &ihdr);
+        chunk(b"IDAT", &[0x78, 0x9C, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01]);
+        chunk(b"IEND", &[]);
+        v
+    }
+
+    /// A header declaring 60000 x 60000 pixels (10.8 GB of RGB) is refused from the header,
+    /// by both the decoder and the probe, with the limit and how to raise it; a smaller
+    /// limit refuses a plausible size too.
+    #[test]
+    fn decompression_bomb_refused_from_the_header() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("bomb.png");
+        std::fs::write(&p, bomb_png(60_000, 60_000)).unwrap();
+        let m = decode_compact(&p, &std::fs::read(&p).unwrap(), &Limits::default())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("bomb.png")
+                && m.contains("60000x60000 = 3600000000 pixels, above the limit of 200000000")
+                && m.contains("--max-pixels"),
+            "{m}"
+        );
+        let m = probe(&p, &Limits::default()).unwrap_err().to_string();
+        assert!(m.contains("above the limit of 200000000"), "{m}");
+        let small = Limits {
+            max_pixels: 1_000_000,
+            ..Limits::default()
+        };
+        std::fs::write(&p, bomb_png(2000, 1000)).unwrap();
+        let m = probe(&p, &small).unwrap_err().to_string();
+        assert!(m.contains("2000x1000 = 2000000 pixels"), "{m}");
+        let h = probe(&p, &Limits::default()).unwrap();
+        assert_eq!(
+            (h.width, h.height, h.channels, h.bits, h.decoded_bytes()),
+            (2000, 1000, 3, 8, 6_000_000)
+        );
+    }
+
+    /// A bracket over the memory budget is refused before decoding, naming the estimate, the
+    /// budget and the flag; within it, it loads, and the frames keep the decoder's 8-bit
+    /// samples (3 bytes per pixel).
+    #[test]
+    fn bracket_over_the_memory_budget_is_refused_before_decoding() {
+        let d = tempfile::tempdir().unwrap();
+        let paths: Vec<PathBuf> = (0..3)
+            .map(|i| {
+                let p = d.path().join(format!("f{i}.png"));
+                image::RgbImage::from_fn(64, 48, |x, y| image::Rgb([x as u8, y as u8, i * 60]))
+                    .save(&p)
+                    .unwrap();
+                p
+            })
+            .collect();
+        let t = [Seconds(0.25), Seconds(1.0), Seconds(4.0)];
+        let lim = Limits::default();
+        let m = load_bracket_within(&paths, Some(&t), &lim, Some(1 << 20), false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("3 frames of 64x48")
+                && m.contains("above the memory budget of 1 MiB")
+                && m.contains("--max-memory"),
+            "{m}"
+        );
+        let b = load_bracket_within(&paths, Some(&t), &lim, Some(4 << 30), false).unwrap();
+        assert_eq!(b.len(), 3);
+        assert!(b.frames().iter().all(|f| f.codes.bytes() == 64 * 48 * 3));
+        assert_eq!(b.frames()[2].codes.get(2, 5, 5), 120.0);
+        // a header error comes first, in the order of the paths
+        let mut bad = paths.clone();
+        bad[1] = d.path().join("missing.png");
+        let m = load_bracket_within(&bad, Some(&t), &lim, Some(4 << 30), false)
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("missing.png"), "{m}");
     }
 }
