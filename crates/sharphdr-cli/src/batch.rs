@@ -315,7 +315,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         if i >= brackets.len() || crate::signal::cancel().is_cancelled() {
             break;
         }
-        let o = process(&a, &brackets[i], max_memory / at_once as u64);
+        let o = process(&a, &brackets[i]);
         *outcomes[i].lock().unwrap() = Some(o);
     };
     std::thread::scope(|s| {
@@ -396,8 +396,7 @@ fn out_path(dir: &Path, b: &[Photo]) -> PathBuf {
     dir.join(stem).with_extension("exr")
 }
 
-/// Merges one bracket within `budget` bytes (`merge --max-memory`).
-fn process(a: &Args, b: &[Photo], budget: u64) -> Outcome {
+fn process(a: &Args, b: &[Photo]) -> Outcome {
     let out = out_path(&a.output, b);
     let preview = out.with_extension("jpg");
     let params = crate::params::params_path(&out);
@@ -406,8 +405,6 @@ fn process(a: &Args, b: &[Photo], budget: u64) -> Outcome {
         return Outcome::Skipped;
     }
     let mut argv: Vec<std::ffi::OsString> = vec!["merge".into(), "--quiet".into()];
-    argv.push("--max-memory".into());
-    argv.push(budget.to_string().into());
     for p in b {
         argv.push(p.path.clone().into());
     }
@@ -523,6 +520,39 @@ mod tests {
             names(&group_photos(&p, Some(3), 2.0))[1],
             vec!["d.jpg", "e.jpg", "f.jpg"]
         );
+    }
+
+    #[test]
+    fn complete_only_when_the_last_output_is_newest_and_fresh() {
+        use std::time::{Duration, SystemTime};
+        let d = tempfile::tempdir().unwrap();
+        let at = |name: &str, secs: u64| -> PathBuf {
+            let p = d.path().join(name);
+            std::fs::write(&p, b"x").unwrap();
+            let f = std::fs::File::options().write(true).open(&p).unwrap();
+            f.set_modified(SystemTime::UNIX_EPOCH + Duration::from_secs(1_000_000 + secs))
+                .unwrap();
+            p
+        };
+        let input = Photo {
+            path: at("in.jpg", 0),
+            captured: None,
+            exposure: None,
+        };
+        let ins = [input];
+        let (exr, jpg, toml) = (at("o.exr", 10), at("o.jpg", 11), at("o.params.toml", 12));
+        assert!(complete(&[exr.clone(), jpg.clone(), toml.clone()], &ins));
+        // an interrupted rerun rewrote the image but not the parameter file
+        at("o.exr", 13);
+        assert!(!complete(&[exr.clone(), jpg.clone(), toml.clone()], &ins));
+        at("o.params.toml", 14);
+        assert!(complete(&[exr.clone(), jpg.clone(), toml.clone()], &ins));
+        // an input newer than the outputs
+        at("in.jpg", 20);
+        assert!(!complete(&[exr.clone(), jpg.clone(), toml.clone()], &ins));
+        at("in.jpg", 0);
+        std::fs::remove_file(&jpg).unwrap();
+        assert!(!complete(&[exr, jpg, toml], &ins));
     }
 
     #[test]
