@@ -223,7 +223,9 @@ fn complete(outputs: &[PathBuf], inputs: &[Photo]) -> bool {
     let Some(times) = times else {
         return false;
     };
-    let fresh = times.iter().all(|&t| newest_in.map_or(true, |i| t >= i));
+    let fresh = times
+        .iter()
+        .all(|&t| !matches!(newest_in, Some(i) if t < i));
     let last_is_newest = match times.split_last() {
         Some((last, rest)) => rest.iter().all(|t| t <= last),
         None => false,
