@@ -149,3 +149,53 @@ fn sigint_stops_batch_without_a_bracket_looking_complete() {
     // the next run cannot mistake a bracket for complete
     assert!(entries(&out).is_empty(), "left behind: {:?}", entries(&out));
 }
+
+#[test]
+fn a_second_sigint_exits_at_once() {
+    let d = tempfile::tempdir().unwrap();
+    let inp = d.path().join("in");
+    let out = d.path().join("out");
+    std::fs::create_dir_all(&inp).unwrap();
+    std::fs::create_dir_all(&out).unwrap();
+    let f = write_bracket(&inp, &[1.0 / 16.0, 0.25, 1.0, 4.0, 16.0], 480, 360);
+    let mut child = bin()
+        .arg("merge")
+        .args(&f)
+        .args([
+            "--times",
+            "1/16,1/4,1,4,16",
+            "--method",
+            "default",
+            "--quiet",
+            "-o",
+        ])
+        .arg(out.join("hdr.exr"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // late enough that the first signal usually lands in the deblur loop (which finishes
+    // its run before it looks at the flag: tens of seconds here); the second one must end
+    // the process at once either way
+    std::thread::sleep(Duration::from_millis(2500));
+    assert!(child.try_wait().unwrap().is_none(), "merge finished early");
+    let kill = |sig: &str| {
+        std::process::Command::new("kill")
+            .args([sig, &child.id().to_string()])
+            .status()
+            .unwrap()
+    };
+    assert!(kill("-INT").success());
+    std::thread::sleep(Duration::from_millis(200));
+    let t0 = Instant::now();
+    let _ = kill("-INT"); // may find the process gone already (the first signal sufficed)
+    let r = child.wait_with_output().unwrap();
+    assert_eq!(r.status.code(), Some(130));
+    assert!(
+        t0.elapsed() < Duration::from_secs(5),
+        "took {:?} after the second signal",
+        t0.elapsed()
+    );
+    // the outputs are written after the deblur loop: none of them has begun
+    assert!(entries(&out).is_empty(), "left behind: {:?}", entries(&out));
+}
