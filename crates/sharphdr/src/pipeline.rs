@@ -359,17 +359,20 @@ pub fn check_budget(shape: &Shape, deblur: bool, budget: u64) -> Result<()> {
 /// Fixed overhead of a run (binary, thread stacks, allocator slack, decoder scratch), bytes.
 const BASE_BYTES: u64 = 96 << 20;
 /// Working memory of one alignment estimate per pixel of the frame (the moving guide plane,
-/// its cleaned copies and pyramids of both planes), bytes; measured about 13 on 24 MP.
-const ALIGN_BYTES_PER_PIXEL: u64 = 16;
-/// Working memory of the joint deblurring per `f32` frame-sized image (latent image,
-/// gradients, conjugate-gradient vectors, FFT buffers): a conservative multiple.
+/// its cleaned copies and pyramids of both planes), bytes: measured 20 on 7 x 24 MP (peak RSS
+/// 1128 MiB aligning one frame at a time, 1641 MiB two at a time).
+const ALIGN_BYTES_PER_PIXEL: u64 = 20;
+/// Working memory of the joint deblurring, in `f32` frame-sized images (latent image,
+/// gradients, conjugate-gradient vectors, FFT buffers): conservative (5 x 3 MP with
+/// `--method default`: 669 MiB measured, 765 MiB estimated).
 const DEBLUR_F32_IMAGES: u64 = 12;
 
 /// The estimated peak memory of [`reconstruct`] and the writing of its result, in bytes,
 /// for a bracket of `shape`, with `align_at_once` frames aligned in parallel: the largest of
 /// the decode, align, response, merge (and deblur) and write phases, plus a fixed overhead.
-/// An estimate (within about 25 % of the measured peak RSS on 5 x 6 MP and 7 x 24 MP
-/// brackets), used for the `max_memory` budget.
+/// An estimate, used for the `max_memory` budget: within 5 % of the peak RSS of `sharphdr
+/// merge` measured on 7 x 24 MP (one and two frames aligned at once) and 5 x 6 MP JPEG
+/// brackets (`scripts/bench_memory.sh`), 15 % above it with deblurring on 5 x 3 MP.
 pub fn memory_need(shape: &Shape, deblur: bool, align_at_once: usize) -> u64 {
     let p = shape.width as u64 * shape.height as u64;
     let n = shape.frames as u64;
@@ -396,4 +399,95 @@ pub fn memory_need(shape: &Shape, deblur: bool, align_at_once: usize) -> u64 {
         response.max(codes + out)
     };
     BASE_BYTES + decode.max(align).max(work).max(write)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bracket::{Frame, Seconds, TimeSource};
+
+    fn shape(w: usize, h: usize, n: usize) -> Shape {
+        Shape {
+            width: w,
+            height: h,
+            channels: 3,
+            bits: 8,
+            frames: n,
+        }
+    }
+
+    /// The estimate against the measured peaks (scripts/bench_memory.sh, 2 threads): 7 x 24 MP
+    /// 1128 MiB aligning one frame at a time and 1641 MiB two at a time, 5 x 6 MP 422 MiB;
+    /// within 10 % (the allocator and the decoder's scratch vary a little).
+    #[test]
+    fn memory_need_matches_the_measured_peaks() {
+        let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
+        for (s, k, measured) in [
+            (shape(6000, 4000, 7), 1, 1128.0),
+            (shape(6000, 4000, 7), 2, 1641.0),
+            (shape(3000, 2000, 5), 2, 422.0),
+        ] {
+            let est = mib(memory_need(&s, false, k));
+            assert!(
+                (est / measured - 1.0).abs() < 0.10,
+                "{s:?} {k}: {est} vs {measured}"
+            );
+        }
+        // more frames aligned at once, deblurring, 16-bit: never less
+        let s = shape(6000, 4000, 7);
+        assert!(memory_need(&s, false, 3) > memory_need(&s, false, 2));
+        assert!(memory_need(&s, true, 1) > memory_need(&s, false, 1));
+        let s16 = Shape { bits: 16, ..s };
+        assert!(memory_need(&s16, false, 1) > memory_need(&s, false, 1));
+        // the default budget of the command line (4 GiB) holds 7 x 24 MP, not with deblurring
+        assert!(check_budget(&s, false, 4 << 30).is_ok());
+        let m = check_budget(&s, true, 4 << 30).unwrap_err().to_string();
+        assert!(
+            m.contains("7 frames of 6000x4000") && m.contains("without deblurring"),
+            "{m}"
+        );
+    }
+
+    /// `reconstruct` refuses a bracket over `max_memory` before any stage, and runs it
+    /// within the budget.
+    #[test]
+    fn reconstruct_refuses_a_bracket_over_the_budget() {
+        let frames: Vec<Frame> = (0..3)
+            .map(|i| {
+                let data = (0..64 * 48 * 3)
+                    .map(|k| ((k * 7 + i * 40) % 256) as u8)
+                    .collect();
+                let t = 0.25 * 4f64.powi(i as i32);
+                Frame {
+                    path: format!("f{i}.png").into(),
+                    index: i,
+                    codes: Codes::new(64, 48, 3, CodeData::U8(data)),
+                    bit_depth: 8,
+                    time: Seconds(t),
+                    time_source: TimeSource::Given,
+                    exposure: t,
+                    exif: None,
+                }
+            })
+            .collect();
+        let b = Bracket::new(frames).unwrap();
+        let p = Params {
+            no_align: true,
+            response_in: Some(ResponseCurve::linear(3)),
+            max_memory: Some(1 << 20),
+            ..Params::default()
+        };
+        let mut events = 0;
+        let m = reconstruct(b.clone(), &p, &mut |_| events += 1)
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("above the memory budget of 1 MiB"), "{m}");
+        assert_eq!(events, 0, "refused before any stage");
+        let p = Params {
+            max_memory: Some(1 << 30),
+            ..p
+        };
+        let r = reconstruct(b, &p, &mut |_| {}).unwrap();
+        assert_eq!((r.radiance.width(), r.radiance.height()), (64, 48));
+    }
 }
