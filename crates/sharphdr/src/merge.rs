@@ -571,11 +571,10 @@ mod tests {
                 "{nc} {bits}"
             );
             assert_eq!(plain.trusted, fused.trusted);
-            for w in [Weighting::HatTimesExposure] {
-                let a = merge_with(&frames, &valid, &exposures, &curve, w).unwrap();
-                let b = merge_warped_with(&codes, &ts, &exposures, &curve, w).unwrap();
-                assert_eq!(bits_of(&a.radiance), bits_of(&b.radiance));
-            }
+            let hat = Weighting::HatTimesExposure;
+            let a = merge_with(&frames, &valid, &exposures, &curve, hat).unwrap();
+            let b = merge_warped_with(&codes, &ts, &exposures, &curve, hat).unwrap();
+            assert_eq!(bits_of(&a.radiance), bits_of(&b.radiance));
             for threads in [1, 2] {
                 let pool = rayon::ThreadPoolBuilder::new()
                     .num_threads(threads)

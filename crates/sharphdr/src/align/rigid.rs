@@ -154,12 +154,12 @@ pub(crate) fn warp_row<F: Fn(usize, usize) -> f32, O: AsMut<[f32]>>(
     let (wmax, hmax) = (w as f64 - 1.0, h as f64 - 1.0);
     let yf = y as f64;
     let (bx, by) = (m[1] * yf + m[2], m[4] * yf + m[5]);
-    for j in 0..mask.len() {
+    for (j, mj) in mask.iter_mut().enumerate() {
         let xf = (j * step) as f64;
         let sx = m[0] * xf + bx;
         let sy = m[3] * xf + by;
         if !(sx >= -EPS && sy >= -EPS && sx <= wmax + EPS && sy <= hmax + EPS) {
-            mask[j] = 0;
+            *mj = 0;
             for o in outs.iter_mut() {
                 o.as_mut()[j] = 0.0;
             }
@@ -175,7 +175,7 @@ pub(crate) fn warp_row<F: Fn(usize, usize) -> f32, O: AsMut<[f32]>>(
         let x1 = (x0 + 1).min(w - 1);
         let y1 = (y0 + 1).min(h - 1);
         let (i00, i01, i10, i11) = (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
-        mask[j] = 1;
+        *mj = 1;
         for (c, o) in outs.iter_mut().enumerate() {
             let (a, b, cc, e) = (get(c, i00), get(c, i01), get(c, i10), get(c, i11));
             // fx = 0 (fy = 0) returns the left (top) value exactly
