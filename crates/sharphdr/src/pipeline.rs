@@ -130,7 +130,10 @@ pub fn reconstruct_with(
     });
     let mut alignment = vec![Transform::default(); n];
     if !params.no_align {
-        let ref_grey = bracket.frames()[reference].codes.guide();
+        // the reference's pyramid and smoothed refinement levels are made once for all frames
+        // (the same estimates as align::estimate per frame, bit for bit)
+        let prepared =
+            align::Reference::new(&bracket.frames()[reference].codes.guide(), &params.align)?;
         // frames in groups of `align_at_once` (each estimate holds a few full-size planes);
         // every estimate is independent of the others, so the grouping does not change them
         let order: Vec<usize> = (0..n).filter(|&i| i != reference).collect();
@@ -143,7 +146,7 @@ pub fn reconstruct_with(
                         Err(Error::Cancelled)
                     } else {
                         let moving = bracket.frames()[i].codes.guide();
-                        align::estimate(&ref_grey, &moving, &params.align)
+                        prepared.estimate(&moving)
                     }
                 })
                 .collect();
@@ -151,7 +154,7 @@ pub fn reconstruct_with(
                 alignment[i] = e?;
             }
         }
-        drop(ref_grey);
+        drop(prepared);
         for i in 0..n {
             progress(Event::Advance {
                 stage: Stage::Align,

@@ -495,3 +495,51 @@ fn degenerate_input_is_an_error() {
     };
     assert!(align::estimate(&a, &a, &bad).is_err());
 }
+
+#[test]
+fn fast_rotation_matches_rounded_rotation() {
+    // the bitmap search's nearest-neighbour rotation truncates s + 0.5 instead of calling
+    // round(); away from one-ulp ties the two pick the same source pixel
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let p = Plane::from_fn(97, 61, |_, _| rng.gen_range(0.0f32..255.0));
+    for th in [-3.3, -0.71, 0.0, 0.2, 1.0, 2.9] {
+        let fast = align::mtb::rotate_nearest(&p, th);
+        let slow = rigid::rotate_nearest_nan(&p, th);
+        let differ = fast
+            .data()
+            .iter()
+            .zip(slow.data())
+            .filter(|(a, b)| a.to_bits() != b.to_bits())
+            .count();
+        assert_eq!(differ, 0, "theta {th}: {differ} pixels differ");
+    }
+}
+
+#[test]
+fn a_prepared_reference_gives_the_same_estimates() {
+    let s = Scene::new(11, 300.0, 220.0);
+    let (w, h) = (300, 220);
+    let reference = render(&s, w, h, &Transform::default(), 1.0, 0.45, 0.0);
+    let params = AlignParams::default();
+    let prepared = align::Reference::new(&reference, &params).unwrap();
+    for (i, t) in [
+        Transform {
+            dx: 4.3,
+            dy: -2.1,
+            theta_deg: 0.4,
+        },
+        Transform {
+            dx: -17.0,
+            dy: 9.5,
+            theta_deg: -1.2,
+        },
+    ]
+    .iter()
+    .enumerate()
+    {
+        let moving = render(&s, w, h, t, 0.5 + i as f64, 0.45, 1.5);
+        let a = align::estimate(&reference, &moving, &params).unwrap();
+        let b = prepared.estimate(&moving).unwrap();
+        assert_eq!(a, b);
+    }
+}

@@ -75,208 +75,329 @@ const REFINE_SIGMA_COARSE: f64 = 1.0;
 /// Then, when `subpixel`, Gauss-Newton refinement of `(dx, dy, theta)` on histogram-matched,
 /// smoothed planes with clipped pixels masked. Errors: planes of different sizes, a side
 /// below [`MIN_SIDE`], parameters out of range.
+///
+/// To align several frames to one reference, prepare it once with [`Reference::new`] and
+/// call [`Reference::estimate`] per frame: the result is the same, bit for bit.
 pub fn estimate(
     reference: &Plane<f32>,
     moving: &Plane<f32>,
     params: &AlignParams,
 ) -> Result<Transform> {
-    let (w, h) = (reference.width(), reference.height());
-    if moving.width() != w || moving.height() != h {
-        return Err(Error::Bracket(format!(
-            "cannot align a {}x{} frame to a {}x{} reference (expected equal sizes)",
-            moving.width(),
-            moving.height(),
-            w,
-            h
-        )));
+    Reference::new(reference, params)?.estimate(moving)
+}
+
+/// NaN codes would poison the bitmaps and the histogram: non-finite values become 0, the
+/// others are clamped to `[0, 255]`.
+#[inline]
+fn clean(v: f32) -> f32 {
+    if v.is_finite() {
+        v.clamp(0.0, 255.0)
+    } else {
+        0.0
     }
-    if w < MIN_SIDE || h < MIN_SIDE {
-        return Err(Error::Numerical(format!(
-            "image {w}x{h} too small to align (expected at least {MIN_SIDE}x{MIN_SIDE})"
-        )));
+}
+
+/// The box pyramid of the cleaned plane, levels `0..=levels`; levels below `lowest` are left
+/// empty (0x0) and never built at full size: level `lowest` is made from the raw plane in one
+/// pass, cleaning on the way (the same sums as cleaning first, so the same bits).
+fn clean_pyramid(p: &Plane<f32>, levels: usize, lowest: usize) -> Vec<Plane<f32>> {
+    let mut v: Vec<Plane<f32>> = Vec::with_capacity(levels + 1);
+    if lowest == 0 {
+        v.push(p.map(clean));
+    } else {
+        v.push(Plane::new(0, 0));
+        // level 1 straight from the raw plane
+        let (w, h) = (p.width() / 2, p.height() / 2);
+        let mut l1 = Plane::<f32>::new(w, h);
+        l1.data_mut()
+            .par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(y, row)| {
+                let (a, b) = (p.row(2 * y), p.row(2 * y + 1));
+                for (x, o) in row.iter_mut().enumerate() {
+                    *o = 0.25
+                        * (clean(a[2 * x])
+                            + clean(a[2 * x + 1])
+                            + clean(b[2 * x])
+                            + clean(b[2 * x + 1]));
+                }
+            });
+        v.push(l1);
     }
-    if params.max_shift_px > 1024 {
-        return Err(Error::InvalidParameter(format!(
-            "invalid max_shift_px {} (expected 0..=1024)",
-            params.max_shift_px
-        )));
+    while v.len() <= levels {
+        let next = mtb::downsample(v.last().expect("non-empty"));
+        v.push(next);
     }
-    if !(0.0..=10.0).contains(&params.max_rotation_deg) {
-        return Err(Error::InvalidParameter(format!(
-            "invalid max_rotation_deg {} (expected 0..=10)",
-            params.max_rotation_deg
-        )));
+    for slot in v.iter_mut().take(lowest.min(levels + 1)) {
+        *slot = Plane::new(0, 0);
     }
-    // sanitize: NaN codes would poison the bitmaps and the histogram
-    let clean = |p: &Plane<f32>| {
-        p.map(|v| {
-            if v.is_finite() {
-                v.clamp(0.0, 255.0)
-            } else {
-                0.0
-            }
+    v
+}
+
+/// The fractions of pixels clipped low (cleaned code at most 2) and high (at least 253), the
+/// inputs of [`mtb::pair_quantile_of`].
+fn clip_fractions(p: &Plane<f32>) -> (f64, f64) {
+    let (lo, hi) = p
+        .data()
+        .par_chunks(1 << 16)
+        .map(|c| {
+            c.iter().fold((0u64, 0u64), |(lo, hi), &v| {
+                let v = clean(v);
+                (lo + (v <= 2.0) as u64, hi + (v >= 253.0) as u64)
+            })
         })
-    };
-    let reference = clean(reference);
-    let moving = clean(moving);
+        .reduce(|| (0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    let n = p.len().max(1) as f64;
+    (lo as f64 / n, hi as f64 / n)
+}
 
-    let mut levels = 0;
-    while (w.min(h) >> (levels + 1)) >= COARSE_MIN_SIDE && levels < 8 {
-        levels += 1;
-    }
-    let mut refine_end = 0;
-    while (w >> refine_end) * (h >> refine_end) > REFINE_MAX_PIXELS && refine_end < levels {
-        refine_end += 1;
-    }
-    // the bitmaps go down to the refinement's finest level, the refinement then starts one level
-    // above it (a start within a pixel or two of the optimum)
-    let refine_start = (refine_end + 1).min(levels);
-    let mtb_end = if params.subpixel { refine_end } else { 0 };
-
-    let ref_pyr = mtb::pyramid(&reference, levels);
-    let mov_pyr = mtb::pyramid(&moving, levels);
-
-    // ---- bitmap search, coarse to fine ----
-    let quantile = mtb::pair_quantile(&reference, &moving);
-    let mut t = Transform::default();
-    for l in (mtb_end..=levels).rev() {
-        let (rp, mp) = (&ref_pyr[l], &mov_pyr[l]);
-        let rm = mtb::Mtb::with_quantile(rp, quantile);
-        let radius = 0.5 * ((rp.width().pow(2) + rp.height().pow(2)) as f64).sqrt();
-        let step = (1.0 / radius.max(1.0)).to_degrees();
-        let scale = (1u64 << l) as f64;
-        let (angles, shifts): (Vec<f64>, Vec<(i64, i64)>) = if l == levels {
-            let n = (params.max_rotation_deg / step).ceil() as i64;
-            let angles = (-n..=n)
-                .map(|k| (k as f64 * step).clamp(-params.max_rotation_deg, params.max_rotation_deg))
-                .collect();
-            let r = (params.max_shift_px as f64 / scale).ceil() as i64 + 1;
-            let r = r.min(rp.width().max(rp.height()) as i64 / 2);
-            let shifts = (-r..=r)
-                .flat_map(|y| (-r..=r).map(move |x| (x, y)))
-                .collect();
-            (angles, shifts)
+/// 1 where a code is usable by the refinement (not clipped), else 0.
+fn usable(p: &Plane<f32>) -> Plane<f32> {
+    p.map(|v| {
+        if v > refine::CLIP_LOW && v < refine::CLIP_HIGH {
+            1.0f32
         } else {
-            let angles = (-2..=2)
-                .map(|k| {
-                    (t.theta_deg + k as f64 * step)
-                        .clamp(-params.max_rotation_deg, params.max_rotation_deg)
+            0.0
+        }
+    })
+}
+
+/// A reference plane prepared for [`Reference::estimate`]: its pyramid, clipping fractions and
+/// smoothed refinement levels, computed once for all the frames aligned to it.
+pub struct Reference {
+    params: AlignParams,
+    size: (usize, usize),
+    levels: usize,
+    refine_end: usize,
+    refine_start: usize,
+    mtb_end: usize,
+    pyr: Vec<Plane<f32>>,
+    clip: (f64, f64),
+    /// Per refinement level `l` (index `l - refine_end`): the smoothed reference and its
+    /// smoothed usability mask.
+    refine_levels: Vec<(Plane<f32>, Plane<f32>)>,
+}
+
+impl Reference {
+    /// Prepares `reference` (grey codes in `[0, 255]`); errors as [`estimate`].
+    pub fn new(reference: &Plane<f32>, params: &AlignParams) -> Result<Reference> {
+        let (w, h) = (reference.width(), reference.height());
+        if w < MIN_SIDE || h < MIN_SIDE {
+            return Err(Error::Numerical(format!(
+                "image {w}x{h} too small to align (expected at least {MIN_SIDE}x{MIN_SIDE})"
+            )));
+        }
+        if params.max_shift_px > 1024 {
+            return Err(Error::InvalidParameter(format!(
+                "invalid max_shift_px {} (expected 0..=1024)",
+                params.max_shift_px
+            )));
+        }
+        if !(0.0..=10.0).contains(&params.max_rotation_deg) {
+            return Err(Error::InvalidParameter(format!(
+                "invalid max_rotation_deg {} (expected 0..=10)",
+                params.max_rotation_deg
+            )));
+        }
+        let mut levels = 0;
+        while (w.min(h) >> (levels + 1)) >= COARSE_MIN_SIDE && levels < 8 {
+            levels += 1;
+        }
+        let mut refine_end = 0;
+        while (w >> refine_end) * (h >> refine_end) > REFINE_MAX_PIXELS && refine_end < levels {
+            refine_end += 1;
+        }
+        // the bitmaps go down to the refinement's finest level, the refinement then starts one
+        // level above it (a start within a pixel or two of the optimum)
+        let refine_start = (refine_end + 1).min(levels);
+        let mtb_end = if params.subpixel { refine_end } else { 0 };
+        let pyr = clean_pyramid(reference, levels, mtb_end);
+        let refine_levels = if params.subpixel {
+            (refine_end..=refine_start)
+                .map(|l| {
+                    let sigma = refine_sigma(l, refine_end);
+                    (
+                        refine::gaussian(&pyr[l], sigma),
+                        refine::gaussian(&usable(&pyr[l]), sigma),
+                    )
+                })
+                .collect()
+        } else {
+            vec![]
+        };
+        Ok(Reference {
+            params: params.clone(),
+            size: (w, h),
+            levels,
+            refine_end,
+            refine_start,
+            mtb_end,
+            pyr,
+            clip: clip_fractions(reference),
+            refine_levels,
+        })
+    }
+
+    /// The motion of `moving` (same size as the reference) against the reference; see
+    /// [`estimate`].
+    pub fn estimate(&self, moving: &Plane<f32>) -> Result<Transform> {
+        let (w, h) = self.size;
+        if moving.width() != w || moving.height() != h {
+            return Err(Error::Bracket(format!(
+                "cannot align a {}x{} frame to a {}x{} reference (expected equal sizes)",
+                moving.width(),
+                moving.height(),
+                w,
+                h
+            )));
+        }
+        let params = &self.params;
+        let (levels, refine_end, refine_start) = (self.levels, self.refine_end, self.refine_start);
+        let ref_pyr = &self.pyr;
+        let mov_pyr = clean_pyramid(moving, levels, self.mtb_end);
+
+        // ---- bitmap search, coarse to fine ----
+        let cm = clip_fractions(moving);
+        let quantile = mtb::pair_quantile_of(self.clip, cm);
+        let mut t = Transform::default();
+        for l in (self.mtb_end..=levels).rev() {
+            let (rp, mp) = (&ref_pyr[l], &mov_pyr[l]);
+            let rm = mtb::Mtb::with_quantile(rp, quantile);
+            let radius = 0.5 * ((rp.width().pow(2) + rp.height().pow(2)) as f64).sqrt();
+            let step = (1.0 / radius.max(1.0)).to_degrees();
+            let scale = (1u64 << l) as f64;
+            let (angles, shifts): (Vec<f64>, Vec<(i64, i64)>) = if l == levels {
+                let n = (params.max_rotation_deg / step).ceil() as i64;
+                let angles = (-n..=n)
+                    .map(|k| {
+                        (k as f64 * step).clamp(-params.max_rotation_deg, params.max_rotation_deg)
+                    })
+                    .collect();
+                let r = (params.max_shift_px as f64 / scale).ceil() as i64 + 1;
+                let r = r.min(rp.width().max(rp.height()) as i64 / 2);
+                let shifts = (-r..=r)
+                    .flat_map(|y| (-r..=r).map(move |x| (x, y)))
+                    .collect();
+                (angles, shifts)
+            } else {
+                let angles = (-2..=2)
+                    .map(|k| {
+                        (t.theta_deg + k as f64 * step)
+                            .clamp(-params.max_rotation_deg, params.max_rotation_deg)
+                    })
+                    .collect();
+                let shifts = (-1..=1)
+                    .flat_map(|y| (-1..=1).map(move |x| (x, y)))
+                    .collect();
+                (angles, shifts)
+            };
+            // for each angle: the moving level rotated, then the best shift s' of it; the
+            // motion's shift is d = A s' (see mtb::rotate_nearest)
+            let centre_d = (t.dx / scale, t.dy / scale);
+            let results: Vec<(f64, f64, f64, f64)> = angles
+                .par_iter()
+                .map(|&th| {
+                    let rot = mtb::rotate_nearest(mp, th);
+                    let mm = mtb::Mtb::with_quantile(&rot, quantile);
+                    let (s, c) = th.to_radians().sin_cos();
+                    // s' = A^T d
+                    let bx = (c * centre_d.0 - s * centre_d.1).round() as i64;
+                    let by = (s * centre_d.0 + c * centre_d.1).round() as i64;
+                    let mut best = (f64::INFINITY, 0.0, 0.0);
+                    for &(ox, oy) in &shifts {
+                        let (sx, sy) = (bx + ox, by + oy);
+                        let (d, n) = mtb::xor_cost(&rm, &mm, sx, sy);
+                        // too little overlap: not a candidate
+                        let cost = if n < (rp.len() as u64 / 20).max(16) {
+                            f64::INFINITY
+                        } else {
+                            d as f64 / n as f64
+                        };
+                        if cost < best.0 {
+                            best = (cost, sx as f64, sy as f64);
+                        }
+                    }
+                    let (sx, sy) = (best.1, best.2);
+                    (best.0, c * sx + s * sy, -s * sx + c * sy, th)
                 })
                 .collect();
-            let shifts = (-1..=1)
-                .flat_map(|y| (-1..=1).map(move |x| (x, y)))
-                .collect();
-            (angles, shifts)
-        };
-        // for each angle: the moving level rotated, then the best shift s' of it; the motion's
-        // shift is d = A s' (see rigid::rotate_nearest_nan)
-        let centre_d = (t.dx / scale, t.dy / scale);
-        let results: Vec<(f64, f64, f64, f64)> = angles
-            .par_iter()
-            .map(|&th| {
-                let rot = rigid::rotate_nearest_nan(mp, th);
-                let mm = mtb::Mtb::with_quantile(&rot, quantile);
-                let (s, c) = th.to_radians().sin_cos();
-                // s' = A^T d
-                let bx = (c * centre_d.0 - s * centre_d.1).round() as i64;
-                let by = (s * centre_d.0 + c * centre_d.1).round() as i64;
-                let mut best = (f64::INFINITY, 0.0, 0.0);
-                for &(ox, oy) in &shifts {
-                    let (sx, sy) = (bx + ox, by + oy);
-                    let (d, n) = mtb::xor_cost(&rm, &mm, sx, sy);
-                    // too little overlap: not a candidate
-                    let cost = if n < (rp.len() as u64 / 20).max(16) {
-                        f64::INFINITY
-                    } else {
-                        d as f64 / n as f64
-                    };
-                    if cost < best.0 {
-                        best = (cost, sx as f64, sy as f64);
-                    }
+            let mut best = (f64::INFINITY, centre_d.0, centre_d.1, t.theta_deg);
+            for r in results {
+                if r.0 < best.0 {
+                    best = r;
                 }
-                let (sx, sy) = (best.1, best.2);
-                (best.0, c * sx + s * sy, -s * sx + c * sy, th)
-            })
-            .collect();
-        let mut best = (f64::INFINITY, centre_d.0, centre_d.1, t.theta_deg);
-        for r in results {
-            if r.0 < best.0 {
-                best = r;
             }
+            t = Transform {
+                dx: best.1 * scale,
+                dy: best.2 * scale,
+                theta_deg: best.3,
+            };
         }
-        t = Transform {
-            dx: best.1 * scale,
-            dy: best.2 * scale,
-            theta_deg: best.3,
-        };
-    }
-    if !params.subpixel {
-        return Ok(t);
-    }
+        if !params.subpixel {
+            return Ok(t);
+        }
 
-    // ---- Gauss-Newton refinement, coarse to fine ----
-    // histograms over the overlap only (at the bitmap estimate): a large motion brings new
-    // content into the frame, and matching the whole frames would bias the table
-    let lut = {
-        let s = (1u64 << refine_end) as f64;
-        let tl = Transform {
-            dx: t.dx / s,
-            dy: t.dy / s,
-            theta_deg: t.theta_deg,
+        // ---- Gauss-Newton refinement, coarse to fine ----
+        // histograms over the overlap only (at the bitmap estimate): a large motion brings new
+        // content into the frame, and matching the whole frames would bias the table
+        let lut = {
+            let s = (1u64 << refine_end) as f64;
+            let tl = Transform {
+                dx: t.dx / s,
+                dy: t.dy / s,
+                theta_deg: t.theta_deg,
+            };
+            let warped = rigid::warp_plane_nan(&mov_pyr[refine_end], &tl);
+            let rp = &ref_pyr[refine_end];
+            let ref_overlap = Plane::from_vec(
+                rp.width(),
+                rp.height(),
+                rp.data()
+                    .iter()
+                    .zip(warped.data())
+                    .map(|(&r, &m)| if m.is_finite() { r } else { f32::NAN })
+                    .collect(),
+            );
+            refine::histogram_lut(&ref_overlap, &warped)
         };
-        let warped = rigid::warp_plane_nan(&mov_pyr[refine_end], &tl);
-        let rp = &ref_pyr[refine_end];
-        let ref_overlap = Plane::from_vec(
-            rp.width(),
-            rp.height(),
-            rp.data()
-                .iter()
-                .zip(warped.data())
-                .map(|(&r, &m)| if m.is_finite() { r } else { f32::NAN })
-                .collect(),
-        );
-        refine::histogram_lut(&ref_overlap, &warped)
-    };
-    let usable = |p: &Plane<f32>| {
-        p.map(|v| {
-            if v > refine::CLIP_LOW && v < refine::CLIP_HIGH {
-                1.0f32
-            } else {
-                0.0
+        let coarse_t = t;
+        for l in (refine_end..=refine_start).rev() {
+            let scale = (1u64 << l) as f64;
+            let sigma = refine_sigma(l, refine_end);
+            let (r_smooth, rv_smooth) = &self.refine_levels[l - refine_end];
+            let level = refine::Level::from_smoothed_reference(
+                r_smooth.clone(),
+                rv_smooth.clone(),
+                &refine::apply_lut(&mov_pyr[l], &lut),
+                &usable(&mov_pyr[l]),
+                scale,
+                (w, h),
+                sigma,
+            );
+            // a quarter of the pixels suffice on large levels (accuracy is limited by the blur)
+            let stride = if ref_pyr[l].len() > 250_000 { 2 } else { 1 };
+            if let Some(r) = level.refine(t, 15, stride) {
+                t = r;
             }
-        })
-    };
-    let coarse_t = t;
-    for l in (refine_end..=refine_start).rev() {
-        let scale = (1u64 << l) as f64;
-        let sigma = if l == refine_end {
-            (REFINE_SIGMA_FULL / scale).max(0.5)
-        } else {
-            REFINE_SIGMA_COARSE
-        };
-        let level = refine::Level::new(
-            &ref_pyr[l],
-            &usable(&ref_pyr[l]),
-            &refine::apply_lut(&mov_pyr[l], &lut),
-            &usable(&mov_pyr[l]),
-            scale,
-            (w, h),
-            sigma,
-        );
-        // a quarter of the pixels suffice on large levels (accuracy is limited by the blur)
-        let stride = if ref_pyr[l].len() > 250_000 { 2 } else { 1 };
-        if let Some(r) = level.refine(t, 15, stride) {
-            t = r;
         }
+        // a refinement that wandered far from the bitmap result is not trusted
+        let coarse_px = (1u64 << refine_start) as f64;
+        if (t.dx - coarse_t.dx).abs() > 3.0 * coarse_px
+            || (t.dy - coarse_t.dy).abs() > 3.0 * coarse_px
+            || (t.theta_deg - coarse_t.theta_deg).abs() > 1.0
+            || t.theta_deg.abs() > params.max_rotation_deg + 0.5
+        {
+            t = coarse_t;
+        }
+        Ok(t)
     }
-    // a refinement that wandered far from the bitmap result is not trusted
-    let coarse_px = (1u64 << refine_start) as f64;
-    if (t.dx - coarse_t.dx).abs() > 3.0 * coarse_px
-        || (t.dy - coarse_t.dy).abs() > 3.0 * coarse_px
-        || (t.theta_deg - coarse_t.theta_deg).abs() > 1.0
-        || t.theta_deg.abs() > params.max_rotation_deg + 0.5
-    {
-        t = coarse_t;
+}
+
+/// Smoothing of refinement level `l` (level pixels).
+fn refine_sigma(l: usize, refine_end: usize) -> f64 {
+    if l == refine_end {
+        (REFINE_SIGMA_FULL / (1u64 << l) as f64).max(0.5)
+    } else {
+        REFINE_SIGMA_COARSE
     }
-    Ok(t)
 }

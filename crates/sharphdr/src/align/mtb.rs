@@ -29,6 +29,48 @@ pub fn downsample(p: &Plane<f32>) -> Plane<f32> {
     })
 }
 
+/// Rotates a plane about its centre by nearest-neighbour sampling, NaN outside: the
+/// rotation of [`super::rigid::matrix`] with no shift. (The nearest sample is found as
+/// `floor(s + 0.5)` by truncation of non-negative values, which avoids a libm call per pixel;
+/// it differs from rounding half away from zero only where `s + 0.5` rounds up in floating
+/// point, i.e. `s` within one ulp below a half-integer.)
+pub fn rotate_nearest(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
+    use rayon::prelude::*;
+    let (w, h) = (p.width(), p.height());
+    let m = super::rigid::matrix(
+        &super::Transform {
+            dx: 0.0,
+            dy: 0.0,
+            theta_deg,
+        },
+        w,
+        h,
+    );
+    let mut out = Plane::<f32>::new(w, h);
+    out.data_mut()
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            let yf = y as f64;
+            let (bx, by) = (m[1] * yf + m[2] + 0.5, m[4] * yf + m[5] + 0.5);
+            for (x, v) in row.iter_mut().enumerate() {
+                let xf = x as f64;
+                let (fx, fy) = (m[0] * xf + bx, m[3] * xf + by);
+                *v = if fx >= 0.0 && fy >= 0.0 {
+                    let (ix, iy) = (fx as usize, fy as usize);
+                    if ix < w && iy < h {
+                        p.data()[iy * w + ix]
+                    } else {
+                        f32::NAN
+                    }
+                } else {
+                    f32::NAN
+                };
+            }
+        });
+    out
+}
+
 /// A box pyramid: `[p, p/2, p/4, ...]`, `levels + 1` planes.
 pub fn pyramid(p: &Plane<f32>, levels: usize) -> Vec<Plane<f32>> {
     let mut v = vec![p.clone()];
@@ -77,8 +119,14 @@ pub fn pair_quantile(reference: &Plane<f32>, moving: &Plane<f32>) -> f64 {
     let frac = |p: &Plane<f32>, f: &dyn Fn(f32) -> bool| {
         p.data().iter().filter(|&&v| f(v)).count() as f64 / p.len().max(1) as f64
     };
-    let lo = frac(reference, &|v| v <= 2.0).max(frac(moving, &|v| v <= 2.0));
-    let hi = 1.0 - frac(reference, &|v| v >= 253.0).max(frac(moving, &|v| v >= 253.0));
+    let clip = |p: &Plane<f32>| (frac(p, &|v| v <= 2.0), frac(p, &|v| v >= 253.0));
+    pair_quantile_of(clip(reference), clip(moving))
+}
+
+/// [`pair_quantile`] from each frame's fractions of pixels at most code 2 and at least 253.
+pub fn pair_quantile_of(reference: (f64, f64), moving: (f64, f64)) -> f64 {
+    let lo = reference.0.max(moving.0);
+    let hi = 1.0 - reference.1.max(moving.1);
     if hi <= lo {
         return 0.5;
     }
@@ -121,18 +169,23 @@ impl Mtb {
         let mut valid = vec![0u64; wpr * h];
         for y in 0..h {
             let row = p.row(y);
-            for (x, &v) in row.iter().enumerate() {
-                let (wi, b) = (y * wpr + x / 64, x % 64);
-                if v > med {
-                    thr[wi] |= 1u64 << b;
+            let (tr, vr) = (
+                &mut thr[y * wpr..(y + 1) * wpr],
+                &mut valid[y * wpr..(y + 1) * wpr],
+            );
+            // one word of 64 pixels at a time, branch-free
+            for ((chunk, t), v) in row.chunks(64).zip(tr.iter_mut()).zip(vr.iter_mut()) {
+                let (mut tw, mut vw) = (0u64, 0u64);
+                for (b, &x) in chunk.iter().enumerate() {
+                    tw |= ((x > med) as u64) << b;
+                    let ok = x.is_finite()
+                        & ((x - med).abs() > EXCLUSION_CODES)
+                        & (x > CLIP_LOW)
+                        & (x < CLIP_HIGH);
+                    vw |= (ok as u64) << b;
                 }
-                if v.is_finite()
-                    && (v - med).abs() > EXCLUSION_CODES
-                    && v > CLIP_LOW
-                    && v < CLIP_HIGH
-                {
-                    valid[wi] |= 1u64 << b;
-                }
+                *t = tw;
+                *v = vw;
             }
         }
         Mtb {

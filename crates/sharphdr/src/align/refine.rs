@@ -192,6 +192,28 @@ impl Level {
         full_size: (usize, usize),
         sigma: f64,
     ) -> Level {
+        Level::from_smoothed_reference(
+            gaussian(reference, sigma),
+            gaussian(ref_valid, sigma),
+            moving_matched,
+            mov_valid,
+            scale,
+            full_size,
+            sigma,
+        )
+    }
+
+    /// As [`Level::new`], with the reference plane and its mask already smoothed by `sigma`
+    /// (a reference shared by several frames is smoothed once).
+    pub fn from_smoothed_reference(
+        reference: Plane<f32>,
+        ref_valid: Plane<f32>,
+        moving_matched: &Plane<f32>,
+        mov_valid: &Plane<f32>,
+        scale: f64,
+        full_size: (usize, usize),
+        sigma: f64,
+    ) -> Level {
         let moving = gaussian(moving_matched, sigma);
         let (mgx, mgy) = gradients(&moving);
         let half = (scale - 1.0) / 2.0;
@@ -200,8 +222,8 @@ impl Level {
             ((full_size.1 as f64 - 1.0) / 2.0 - half) / scale,
         );
         Level {
-            reference: gaussian(reference, sigma),
-            ref_valid: gaussian(ref_valid, sigma),
+            reference,
+            ref_valid,
             moving,
             mgx,
             mgy,
