@@ -76,9 +76,11 @@ fn interrupted_merge(signal: &str, code: i32, name: &str) {
     );
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(entries(&out).is_empty(), "left behind: {:?}", entries(&out));
-    // within a deblur run the signal takes effect when the run returns: bounded, not instant
+    eprintln!("{signal}: stopped {:?} after the signal", t0.elapsed());
+    // within a deblur run the signal lands at the next outer iteration (a few seconds at
+    // most on this bracket, in the test profile on a loaded 2-core machine)
     assert!(
-        t0.elapsed() < Duration::from_secs(120),
+        t0.elapsed() < Duration::from_secs(30),
         "took {:?} to stop",
         t0.elapsed()
     );
@@ -174,9 +176,9 @@ fn a_second_sigint_exits_at_once() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // late enough that the first signal usually lands in the deblur loop (which finishes
-    // its run before it looks at the flag: tens of seconds here); the second one must end
-    // the process at once either way
+    // late enough that the first signal usually lands in the deblur loop (which looks at
+    // the flag once per outer iteration); the second one must end the process at once
+    // either way
     std::thread::sleep(Duration::from_millis(2500));
     assert!(child.try_wait().unwrap().is_none(), "merge finished early");
     let kill = |sig: &str| {

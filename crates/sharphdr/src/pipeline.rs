@@ -70,8 +70,8 @@ pub fn reconstruct(
 }
 
 /// [`reconstruct`] that stops with [`Error::Cancelled`] once `cancel` is cancelled: checked
-/// at every stage boundary and per frame during alignment. (The deblur loop itself is not
-/// interruptible yet: a cancel during it takes effect when it returns.)
+/// at every stage boundary, per frame during alignment, and at each deblur iteration and
+/// before its final full-size solve (a cancel lands within one iteration).
 pub fn reconstruct_with(
     mut bracket: Bracket,
     params: &Params,
@@ -257,6 +257,7 @@ pub fn reconstruct_with(
                 curve: &curve,
                 initial: &merged.radiance,
                 reference,
+                cancel: Some(cancel),
             };
             let out = deblur::deblur(&input, dp, progress)?;
             timings.push(("deblur", t0.elapsed().as_secs_f64() * 1e3));

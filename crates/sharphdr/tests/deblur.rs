@@ -211,6 +211,7 @@ fn run(sim: &Sim, params: &DeblurParams) -> sharphdr::deblur::DeblurOutput {
         curve: &sim.curve,
         initial: &sim.merged,
         reference: 2,
+        cancel: None,
     };
     deblur(&input, params, &mut |_| {}).expect("deblur")
 }
@@ -346,6 +347,7 @@ fn explore() {
         curve: &sim.curve,
         initial: &sim.merged,
         reference: 2,
+        cancel: None,
     };
     for (i, f) in sim.frames.iter().enumerate() {
         let g = f.channels[1].data();

@@ -267,6 +267,9 @@ pub struct DeblurInput<'a> {
     pub initial: &'a Image,
     /// Index of the reference frame.
     pub reference: usize,
+    /// Checked at each outer iteration and before the final full-size solve: a cancelled
+    /// token stops the loop with [`crate::Error::Cancelled`]. `None`: never cancelled.
+    pub cancel: Option<&'a crate::progress::Cancel>,
 }
 
 /// One outer iteration's record.
@@ -871,6 +874,9 @@ fn default_method(
     // the short frames, and 0 and 0.5 score the same, so 0.5.
     let footprint: f32 = 0.5;
     for it in 0..params.max_iterations {
+        if let Some(c) = input.cancel {
+            c.check()?;
+        }
         let t0 = Instant::now();
         let old_kernels = kernels.clone();
         if it == 0 {
@@ -954,6 +960,9 @@ fn default_method(
     }
 
     // ---- final full-resolution solve, every channel ----
+    if let Some(c) = input.cancel {
+        c.check()?;
+    }
     let t0 = Instant::now();
     let (radiance, final_energy, final_change) =
         solve_full(input, &kernels, params, &tables, &scales);
@@ -1097,6 +1106,9 @@ fn paper_method(
     let mut records = Vec::new();
     let mut first_energy = None;
     for it in 0..params.max_iterations {
+        if let Some(c) = input.cancel {
+            c.check()?;
+        }
         let t0 = Instant::now();
         let old_k = kernels.clone();
         let e_old = es[gc].clone();
