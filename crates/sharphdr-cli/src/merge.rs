@@ -78,8 +78,7 @@ pub struct Args {
     /// its pixels, with the estimate; within it, frames are kept compact and merged strip by
     /// strip. Bytes with an optional suffix K, M, G, T (powers of 1024, "iB"/"B" optional).
     /// Default 4GiB: a quarter of a 16 GiB laptop, leaving room for the system, a browser and
-    /// a second run (seven 24-megapixel JPEGs peak at 1.1 to 1.6 GiB, by the number of
-    /// frames aligned at once).
+    /// a second run (seven 24-megapixel JPEGs peak at about 0.85 GiB).
     #[arg(long = "max-memory", default_value = "4GiB", value_name = "BYTES")]
     pub max_memory: String,
     /// Largest accepted frame, in pixels (width x height): larger frames are refused from

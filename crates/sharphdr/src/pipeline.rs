@@ -362,10 +362,13 @@ pub fn check_budget(shape: &Shape, deblur: bool, budget: u64) -> Result<()> {
 
 /// Fixed overhead of a run (binary, thread stacks, allocator slack, decoder scratch), bytes.
 const BASE_BYTES: u64 = 96 << 20;
-/// Working memory of one alignment estimate per pixel of the frame (the moving guide plane,
-/// its cleaned copies and pyramids of both planes), bytes: measured 20 on 7 x 24 MP (peak RSS
-/// 1128 MiB aligning one frame at a time, 1641 MiB two at a time).
-const ALIGN_BYTES_PER_PIXEL: u64 = 20;
+/// Memory of the prepared alignment reference per pixel of the frame (its guide plane,
+/// pyramid and smoothed refinement levels), bytes.
+const ALIGN_REFERENCE_BYTES_PER_PIXEL: u64 = 6;
+/// Working memory of one alignment estimate per pixel of the frame (the moving guide plane and
+/// its pyramid), bytes: on 7 x 24 MP two frames at a time peak 51 MiB above one at a time
+/// (848 vs 797 MiB); 5 leaves a margin.
+const ALIGN_BYTES_PER_PIXEL: u64 = 5;
 /// Working memory of the joint deblurring, in `f32` frame-sized images (latent image,
 /// gradients, conjugate-gradient vectors, FFT buffers): conservative (5 x 3 MP with
 /// `--method default`: 669 MiB measured, 765 MiB estimated).
@@ -374,9 +377,10 @@ const DEBLUR_F32_IMAGES: u64 = 12;
 /// The estimated peak memory of [`reconstruct`] and the writing of its result, in bytes,
 /// for a bracket of `shape`, with `align_at_once` frames aligned in parallel: the largest of
 /// the decode, align, response, merge (and deblur) and write phases, plus a fixed overhead.
-/// An estimate, used for the `max_memory` budget: within 5 % of the peak RSS of `sharphdr
-/// merge` measured on 7 x 24 MP (one and two frames aligned at once) and 5 x 6 MP JPEG
-/// brackets (`scripts/bench_memory.sh`), 15 % above it with deblurring on 5 x 3 MP.
+/// An estimate, used for the `max_memory` budget, on the safe side: 0 to 30 % above the peak
+/// RSS of `sharphdr merge` measured on 7 x 24 MP (one and two frames aligned at once), 5 x 6
+/// MP and 5 x 3 MP JPEG brackets (`scripts/bench_memory.sh`, `scripts/bench_vs_opencv.py`),
+/// 15 % above it with deblurring on 5 x 3 MP.
 pub fn memory_need(shape: &Shape, deblur: bool, align_at_once: usize) -> u64 {
     let p = shape.width as u64 * shape.height as u64;
     let n = shape.frames as u64;
@@ -385,7 +389,9 @@ pub fn memory_need(shape: &Shape, deblur: bool, align_at_once: usize) -> u64 {
     let codes = n * p * nc * (shape.bits as u64 / 8).max(1);
     // decoding: the frames plus one decoder buffer per frame in flight (16-bit, alpha)
     let decode = codes + codes / n.max(1);
-    let align = codes + 4 * p + align_at_once.max(1) as u64 * ALIGN_BYTES_PER_PIXEL * p;
+    let align = codes
+        + ALIGN_REFERENCE_BYTES_PER_PIXEL * p
+        + align_at_once.max(1) as u64 * ALIGN_BYTES_PER_PIXEL * p;
     let out = f32_frame + p; // radiance + trusted map
     let write = 3 * f32_frame; // radiance, EXR/preview buffers
     let step = response_step(shape.width, shape.height) as u64;
@@ -420,22 +426,25 @@ mod tests {
         }
     }
 
-    /// The estimate against the measured peaks (scripts/bench_memory.sh, 2 threads): 7 x 24 MP
-    /// 1128 MiB aligning one frame at a time and 1641 MiB two at a time, 5 x 6 MP 422 MiB;
-    /// within 10 % (the allocator and the decoder's scratch vary a little).
+    /// The estimate against the measured peaks (release, 2 threads; scripts/bench_memory.sh,
+    /// scripts/bench_vs_opencv.py, a deblur run): 7 x 24 MP 797 MiB aligning one frame at a
+    /// time and 848 MiB two at a time, 5 x 6 MP 302 MiB, 5 x 3 MP 272 MiB and 669 MiB with
+    /// deblurring. Never below the measurement (3 % slack for run-to-run variation of the
+    /// allocator), at most 35 % above it (a budget check that refuses what would fit is a
+    /// nuisance, not a failure).
     #[test]
     fn memory_need_matches_the_measured_peaks() {
         let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
-        for (s, k, measured) in [
-            (shape(6000, 4000, 7), 1, 1128.0),
-            (shape(6000, 4000, 7), 2, 1641.0),
-            (shape(3000, 2000, 5), 2, 422.0),
+        for (s, deblur, k, measured) in [
+            (shape(6000, 4000, 7), false, 1, 797.0),
+            (shape(6000, 4000, 7), false, 2, 848.0),
+            (shape(3000, 2000, 5), false, 2, 302.0),
+            (shape(2000, 1500, 5), false, 2, 272.0),
+            (shape(2000, 1500, 5), true, 2, 669.0),
         ] {
-            let est = mib(memory_need(&s, false, k));
-            assert!(
-                (est / measured - 1.0).abs() < 0.10,
-                "{s:?} {k}: {est} vs {measured}"
-            );
+            let est = mib(memory_need(&s, deblur, k));
+            let r = est / measured;
+            assert!((0.97..=1.35).contains(&r), "{s:?} {k}: {est} vs {measured}");
         }
         // more frames aligned at once, deblurring, 16-bit: never less
         let s = shape(6000, 4000, 7);
