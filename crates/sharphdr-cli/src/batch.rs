@@ -198,15 +198,24 @@ fn scan(dir: &Path) -> Result<Vec<Photo>, Failure> {
 }
 
 /// Decoded size of a bracket in f32 times 4 (the pipeline's working copies), bytes.
+/// The peak memory of merging `frames` (the library's own estimate, classic merge, one frame
+/// aligned at a time), from the files' headers; 0 when a header cannot be read (the merge
+/// will then report that file).
 fn estimate_bytes(frames: &[Photo]) -> u64 {
-    frames
-        .iter()
-        .map(|p| {
-            image::image_dimensions(&p.path)
-                .map(|(w, h)| w as u64 * h as u64 * 3 * 4 * 4)
-                .unwrap_or(0)
-        })
-        .sum()
+    let Some(first) = frames.first() else {
+        return 0;
+    };
+    let Ok(h) = sharphdr::io::decode::probe(&first.path, &sharphdr::io::Limits::default()) else {
+        return 0;
+    };
+    let shape = sharphdr::pipeline::Shape {
+        width: h.width,
+        height: h.height,
+        channels: h.channels,
+        bits: h.bits,
+        frames: frames.len(),
+    };
+    sharphdr::pipeline::memory_need(&shape, false, 1)
 }
 
 fn mtime(p: &Path) -> Option<std::time::SystemTime> {
@@ -317,7 +326,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         if i >= brackets.len() || crate::signal::cancel().is_cancelled() {
             break;
         }
-        let o = process(&a, &brackets[i]);
+        let o = process(&a, &brackets[i], max_memory / at_once as u64);
         *outcomes[i].lock().unwrap() = Some(o);
     };
     std::thread::scope(|s| {
@@ -398,7 +407,8 @@ fn out_path(dir: &Path, b: &[Photo]) -> PathBuf {
     dir.join(stem).with_extension("exr")
 }
 
-fn process(a: &Args, b: &[Photo]) -> Outcome {
+/// Merges one bracket within `budget` bytes (`merge --max-memory`).
+fn process(a: &Args, b: &[Photo], budget: u64) -> Outcome {
     let out = out_path(&a.output, b);
     let preview = out.with_extension("jpg");
     let params = crate::params::params_path(&out);
@@ -407,6 +417,8 @@ fn process(a: &Args, b: &[Photo]) -> Outcome {
         return Outcome::Skipped;
     }
     let mut argv: Vec<std::ffi::OsString> = vec!["merge".into(), "--quiet".into()];
+    argv.push("--max-memory".into());
+    argv.push(budget.to_string().into());
     for p in b {
         argv.push(p.path.clone().into());
     }

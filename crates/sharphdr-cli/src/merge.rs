@@ -318,7 +318,23 @@ pub fn run(a: Args) -> Result<(), Failure> {
                 .collect::<Vec<_>>()
                 .join(","),
         ),
+        ("comments".to_string(), crate::metadata::describe(&times_s)),
     ];
+    let mut attributes = attributes;
+    // the reference frame's camera, lens and capture time, for `tonemap` to carry on into
+    // the display image's EXIF (capDate is the standard EXR attribute, "YYYY:MM:DD HH:MM:SS")
+    if let Some(Some(ex)) = exifs.get(rec.reference) {
+        for (k, v) in [
+            ("cameraMake", &ex.make),
+            ("cameraModel", &ex.model),
+            ("lensModel", &ex.lens),
+            ("capDate", &ex.datetime),
+        ] {
+            if let Some(v) = v {
+                attributes.push((k.to_string(), v.clone()));
+            }
+        }
+    }
     io::write::write_radiance_cancellable(
         &a.output,
         &rec.radiance,

@@ -268,9 +268,20 @@ pub fn exif_of_input(input: &Path) -> crate::metadata::ExifBlock {
     };
     let attrs = &header.own_attributes;
     let text = |t: &exr::meta::attribute::Text| t.to_string();
+    // custom attributes: their own (the first one written), or packed as "key=value" texts
+    let packed: Vec<String> = match attrs.other.get(&exr::meta::attribute::Text::from(
+        sharphdr::io::write::METADATA_ATTRIBUTE,
+    )) {
+        Some(exr::meta::attribute::AttributeValue::TextVector(v)) => v.iter().map(text).collect(),
+        _ => Vec::new(),
+    };
     let other = |k: &str| match attrs.other.get(&exr::meta::attribute::Text::from(k)) {
         Some(exr::meta::attribute::AttributeValue::Text(t)) => Some(text(t)),
-        _ => None,
+        _ => packed.iter().find_map(|kv| {
+            kv.strip_prefix(k)
+                .and_then(|r| r.strip_prefix('='))
+                .map(str::to_string)
+        }),
     };
     block.make = other("cameraMake");
     block.model = other("cameraModel");

@@ -127,8 +127,9 @@ fn fixed_groups_with_times_for_pngs_and_memory_limit() {
         let img = image::RgbImage::from_raw(64, 48, frame_rgb(64, 48, *t, 0.0)).unwrap();
         img.save(inp.join(format!("p{i}.png"))).unwrap();
     }
-    // a tiny budget forces one bracket at a time; the result is the same
-    let o = batch(&inp, &out, &["--times", "1/4,1,4", "--max-memory", "1K"]);
+    // a budget for one bracket (the library's estimate is about 100 MiB for these: its fixed
+    // overhead) forces one at a time; the result is the same
+    let o = batch(&inp, &out, &["--times", "1/4,1,4", "--max-memory", "150M"]);
     let t = text(&o);
     assert!(o.status.success(), "{t}");
     assert!(t.contains("1 at once"), "{t}");

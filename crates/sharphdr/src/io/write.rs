@@ -50,9 +50,11 @@ pub struct WriteOptions {
     /// about 6e-8 to 65504). Ignored by .hdr (always RGBE) and .pfm (always 32-bit).
     pub float32: bool,
     /// Text attributes for formats that carry them (EXR header), e.g. `("software",
-    /// "sharphdr 0.1")`, `("exposures", "1/8 1 8")`. Keys `software`, `comments` and `owner`
-    /// fill the standard EXR attributes of those names; others become custom text attributes.
-    /// Ignored by .hdr and .pfm.
+    /// "sharphdr 0.1")`, `("exposures", "1/8 1 8")`. Keys `software`, `comments`, `owner` and
+    /// `capDate` fill the standard EXR attributes of those names; the first other key becomes
+    /// a custom text attribute, and any further ones are written, as `key=value` texts in the
+    /// given order, into one text-vector attribute [`METADATA_ATTRIBUTE`] (so that the header's
+    /// bytes do not depend on hash-map order). Ignored by .hdr and .pfm.
     pub attributes: Vec<(String, String)>,
     /// EXR compression (lossless); default [`ExrCompression::Rle`].
     pub compression: ExrCompression,
@@ -204,6 +206,10 @@ fn write_exr(tmp: &Path, img: &Image, opts: &WriteOptions) -> Result<()> {
     write_exr_with(tmp, img, opts, opts.compression.to_exr())
 }
 
+/// Name of the EXR text-vector attribute holding the custom attributes after the first (see
+/// [`WriteOptions::attributes`]).
+pub const METADATA_ATTRIBUTE: &str = "sharphdrMetadata";
+
 /// EXR writer with a chosen compression (public for benchmarks).
 #[doc(hidden)]
 pub fn write_exr_with(
@@ -236,16 +242,23 @@ pub fn write_exr_with(
     let channels = AnyChannels::sort(converted.into_iter().collect());
 
     let mut attrs = LayerAttributes::default();
+    // the exr crate keeps custom attributes in hash maps (random iteration order): to write
+    // the same bytes every run, the first custom attribute goes into the layer's map and the
+    // others, as "key=value" texts in the order given, into one text-vector attribute
+    // `sharphdrMetadata` in the image's map (written after the layer's)
+    let mut packed: Vec<exr::meta::attribute::Text> = Vec::new();
     for (k, v) in &opts.attributes {
         match k.as_str() {
             "software" => attrs.software_name = Some(exr_text(v)),
             "comments" => attrs.comments = Some(exr_text(v)),
             "owner" => attrs.owner = Some(exr_text(v)),
-            _ => {
+            "capDate" => attrs.capture_date = Some(exr_text(v)),
+            _ if attrs.other.is_empty() => {
                 attrs
                     .other
                     .insert(exr_text(k), AttributeValue::Text(exr_text(v)));
             }
+            _ => packed.push(exr_text(&format!("{k}={v}"))),
         }
     }
     let encoding = Encoding {
@@ -254,7 +267,13 @@ pub fn write_exr_with(
         line_order: exr::meta::attribute::LineOrder::Increasing,
     };
     let layer = Layer::new((w, h), attrs, encoding, channels);
-    let image = exr::image::Image::from_layer(layer);
+    let mut image = exr::image::Image::from_layer(layer);
+    if !packed.is_empty() {
+        image.attributes.other.insert(
+            exr_text(METADATA_ATTRIBUTE),
+            AttributeValue::TextVector(packed),
+        );
+    }
     use exr::image::write::WritableImage;
     image.write().to_file(tmp).map_err(|e| match e {
         exr::error::Error::Io(io) => Error::io(tmp, io),
@@ -459,6 +478,46 @@ pub fn write_ldr(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn exr_header_bytes_do_not_depend_on_hash_order() {
+        // custom attributes live in hash maps with per-instance random order in the exr
+        // crate: several of them, written 8 times, must give one file
+        let img = Image::from_planes(vec![crate::image::Plane::filled(8, 4, 0.5f32); 3]);
+        let opts = WriteOptions {
+            attributes: [
+                "exposureTimes",
+                "cameraMake",
+                "cameraModel",
+                "lensModel",
+                "other",
+            ]
+            .iter()
+            .map(|k| (k.to_string(), format!("value of {k}")))
+            .collect(),
+            ..WriteOptions::default()
+        };
+        let d = tempfile::tempdir().unwrap();
+        let mut files = Vec::new();
+        for i in 0..8 {
+            let p = d.path().join(format!("a{i}.exr"));
+            write_radiance(&p, &img, &opts).unwrap();
+            files.push(std::fs::read(&p).unwrap());
+        }
+        assert!(files.windows(2).all(|w| w[0] == w[1]));
+        // and the packed attributes read back
+        let meta = exr::meta::MetaData::read_from_file(d.path().join("a0.exr"), false).unwrap();
+        let other = &meta.headers[0].own_attributes.other;
+        assert!(other.contains_key(&exr::meta::attribute::Text::from("exposureTimes")));
+        match other.get(&exr::meta::attribute::Text::from(METADATA_ATTRIBUTE)) {
+            Some(exr::meta::attribute::AttributeValue::TextVector(v)) => {
+                let v: Vec<String> = v.iter().map(|t| t.to_string()).collect();
+                assert_eq!(v[0], "cameraMake=value of cameraMake");
+                assert_eq!(v.len(), 4);
+            }
+            other => panic!("packed attribute missing: {other:?}"),
+        }
+    }
 
     #[test]
     fn rgbe_matches_wards_definition() {
