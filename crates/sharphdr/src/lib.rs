@@ -15,8 +15,9 @@
 //! - Alignment ([`align::Transform`]): a scene point at pixel p of the reference appears in
 //!   frame i at `A (p - c) + c + (dx, dy)`, `A = [[cos t, sin t], [-sin t, cos t]]`
 //!   (OpenCV's `getRotationMatrix2D` convention).
-//! - Codes: decoded frames hold code values in `[0, 255]` as `f32` (16-bit input keeps its
-//!   precision as fractions).
+//! - Codes: decoded frames hold the decoder's own 8- or 16-bit samples ([`image::Codes`]),
+//!   read by the stages as code values in `[0, 255]` in `f32` (16-bit input divided by 257,
+//!   keeping its precision as fractions).
 //! - Response: `g(z)` is the natural log of the relative exposure that produces code z; green
 //!   at code 128 is 0 (exposure 1).
 //! - Radiance: `E = exp(g(Z)) / exposure`, scene-referred, linear, up to the response scale.
