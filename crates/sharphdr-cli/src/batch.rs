@@ -311,12 +311,12 @@ pub fn run(a: Args) -> Result<(), Failure> {
         .clamp(1, threads.max(1))
         .min(brackets.len());
     eprintln!(
-        "batch: {} photo(s) in {} bracket(s); {} at once (largest bracket ~{} MiB of {} MiB allowed)",
+        "batch: {} photo(s) in {} bracket(s); {} at once (largest bracket ~{} MiB of {} allowed)",
         photos.len(),
         brackets.len(),
         at_once,
         est >> 20,
-        max_memory >> 20
+        sharphdr::pipeline::format_bytes(max_memory)
     );
 
     let outcomes: Vec<Mutex<Option<Outcome>>> = brackets.iter().map(|_| Mutex::new(None)).collect();

@@ -334,6 +334,19 @@ pub fn response_step(w: usize, h: usize) -> usize {
     s
 }
 
+/// A byte count for messages: "512 bytes", "12 KiB", "3 MiB", "4.0 GiB" (rounded down).
+pub fn format_bytes(b: u64) -> String {
+    if b < 1 << 10 {
+        format!("{b} bytes")
+    } else if b < 1 << 20 {
+        format!("{} KiB", b >> 10)
+    } else if b < 1 << 30 {
+        format!("{} MiB", b >> 20)
+    } else {
+        format!("{:.1} GiB", (b >> 20) as f64 / 1024.0)
+    }
+}
+
 /// Refuses a bracket of `shape` whose estimated peak ([`memory_need`] with one frame aligned
 /// at a time) exceeds `budget` bytes, with an [`Error::Bracket`] that gives both and how to
 /// raise the budget.
@@ -344,14 +357,14 @@ pub fn check_budget(shape: &Shape, deblur: bool, budget: u64) -> Result<()> {
     }
     Err(Error::Bracket(format!(
         "{} frames of {}x{} ({} channel(s), {}-bit) need about {} MiB, above the memory \
-         budget of {} MiB; raise it with --max-memory{}",
+         budget of {}; raise it with --max-memory{}",
         shape.frames,
         shape.width,
         shape.height,
         shape.channels,
         shape.bits,
         need.div_ceil(1 << 20),
-        budget >> 20,
+        format_bytes(budget),
         if deblur {
             " or merge without deblurring (its full-frame solves need most of it)"
         } else {
@@ -495,6 +508,9 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(m.contains("above the memory budget of 1 MiB"), "{m}");
+        assert_eq!(format_bytes(1000), "1000 bytes");
+        assert_eq!(format_bytes(1024), "1 KiB");
+        assert_eq!(format_bytes(4 << 30), "4.0 GiB");
         assert_eq!(events, 0, "refused before any stage");
         let p = Params {
             max_memory: Some(1 << 30),
