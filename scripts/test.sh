@@ -19,6 +19,9 @@ if [ -d ../shared/eval ] && python3 -c "import cv2, OpenEXR, piexif, scipy" 2>/d
   fi
   export SHARPHDR_EVAL_DEV="$EVAL_DEV"
 fi
+# /bin/kill (procps) for the interrupt tests, which signal a running merge
+[ -x /bin/kill ] || [ -x /usr/bin/kill ] || { apt-get update -qq && apt-get install -y -qq procps >/dev/null; } ||
+  echo "warning: could not install procps (kill); the interrupt tests will fail" >&2
 # Headless Chromium for the HTML report test (skips with a message where it cannot be installed)
 command -v chromium >/dev/null || { apt-get update -qq && apt-get install -y -qq chromium >/dev/null; } ||
   echo "warning: could not install chromium; the browser tests will skip" >&2
