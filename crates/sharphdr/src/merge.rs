@@ -400,21 +400,35 @@ fn merge_row(
         sc.num.fill(0.0);
         sc.den.fill(0.0);
         for i in 0..n {
-            let zr = zrows[i * nc + c];
+            let zr = &zrows[i * nc + c][..w];
             let srow = &sc.s[i * w..(i + 1) * w];
             let (wt_t, wx_t) = (&t.wl[i][c], &t.wxl[i][c]);
-            for x in 0..w {
-                let s = srow[x];
-                if s == 0.0 {
-                    continue;
+            let (num, den) = (&mut sc.num[..w], &mut sc.den[..w]);
+            if c == gc {
+                let (bw, bi) = (&mut sc.best_w[..w], &mut sc.best_i[..w]);
+                for x in 0..w {
+                    let s = srow[x];
+                    if s == 0.0 {
+                        continue;
+                    }
+                    let (lw, lx) = lookup2(wt_t, wx_t, zr[x]);
+                    let wt = lw * s;
+                    num[x] += lx * s;
+                    den[x] += wt;
+                    if wt > bw[x] {
+                        bw[x] = wt;
+                        bi[x] = i as u8;
+                    }
                 }
-                let z = zr[x];
-                let wt = lookup(wt_t, z) * s;
-                sc.num[x] += lookup(wx_t, z) * s;
-                sc.den[x] += wt;
-                if c == gc && wt > sc.best_w[x] {
-                    sc.best_w[x] = wt;
-                    sc.best_i[x] = i as u8;
+            } else {
+                for x in 0..w {
+                    let s = srow[x];
+                    if s == 0.0 {
+                        continue;
+                    }
+                    let (lw, lx) = lookup2(wt_t, wx_t, zr[x]);
+                    num[x] += lx * s;
+                    den[x] += lw * s;
                 }
             }
         }
@@ -493,6 +507,23 @@ fn lookup(t: &[f32; LUT], z: f32) -> f32 {
         t[i]
     } else {
         t[i] + (t[i + 1] - t[i]) * f
+    }
+}
+
+/// [`lookup`] of two tables at one code: the index and fraction computed once, the same
+/// values as two calls.
+#[inline]
+fn lookup2(a: &[f32; LUT], b: &[f32; LUT], z: f32) -> (f32, f32) {
+    let z = z.clamp(0.0, 255.0);
+    let i = z as usize;
+    if i >= LUT - 1 {
+        return (a[LUT - 1], b[LUT - 1]);
+    }
+    let f = z - i as f32;
+    if f == 0.0 {
+        (a[i], b[i])
+    } else {
+        (a[i] + (a[i + 1] - a[i]) * f, b[i] + (b[i + 1] - b[i]) * f)
     }
 }
 
