@@ -151,42 +151,14 @@ impl Args {
     }
 }
 
-/// Writes `path` through a temporary file in the same folder renamed over it, so that a
-/// failure or an interruption (SIGINT / SIGTERM, [`crate::signal`]) leaves nothing behind.
+/// Writes `path` through a temporary file in the same folder renamed over it
+/// ([`sharphdr::io::write::atomic_write_cancellable`]), so that a failure or an interruption
+/// (SIGINT / SIGTERM, [`crate::signal`]) leaves nothing behind.
 pub fn write_atomic(
     path: &Path,
     f: impl FnOnce(&Path) -> Result<(), sharphdr::Error>,
 ) -> Result<(), sharphdr::Error> {
-    let dir = path
-        .parent()
-        .filter(|d| !d.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    // keep the extension last: encoders pick the format from it
-    let tmp = dir.join(format!(".{}.tmp{}.{name}", std::process::id(), unique()));
-    // after a SIGINT / SIGTERM (crate::signal) the temporary file is removed, not renamed
-    let cancel = crate::signal::cancel();
-    match cancel
-        .check()
-        .and_then(|()| f(&tmp))
-        .and_then(|()| cancel.check())
-        .and_then(|()| std::fs::rename(&tmp, path).map_err(|e| sharphdr::Error::io(path, e)))
-    {
-        Ok(()) => Ok(()),
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            Err(e)
-        }
-    }
-}
-
-fn unique() -> u64 {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static N: AtomicU64 = AtomicU64::new(0);
-    N.fetch_add(1, Ordering::Relaxed)
+    sharphdr::io::write::atomic_write_cancellable(path, &crate::signal::cancel(), f)
 }
 
 /// Encodes a display-referred linear image and writes it (atomically) as PNG, JPEG or TIFF

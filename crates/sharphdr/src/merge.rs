@@ -137,15 +137,7 @@ pub fn merge_warped_with(
             )));
         }
     }
-    if let Some((i, t)) = exposures
-        .iter()
-        .enumerate()
-        .find(|(_, t)| !(t.is_finite() && **t > 0.0))
-    {
-        return Err(Error::InvalidParameter(format!(
-            "exposure {i} is {t}; expected a positive finite relative exposure"
-        )));
-    }
+    check_exposures(exposures)?;
     let tables = Tables::new(curve, exposures, weighting, nc)?;
     let mats: Vec<Option<[f64; 6]>> = transforms
         .iter()
@@ -508,6 +500,21 @@ fn lookup(t: &[f32; LUT], z: f32) -> f32 {
     } else {
         t[i] + (t[i + 1] - t[i]) * f
     }
+}
+
+/// Refuses relative exposures that are not positive and finite (shared by the merge and the
+/// response recovery).
+pub(crate) fn check_exposures(exposures: &[f64]) -> Result<()> {
+    if let Some((i, t)) = exposures
+        .iter()
+        .enumerate()
+        .find(|(_, t)| !(t.is_finite() && **t > 0.0))
+    {
+        return Err(Error::InvalidParameter(format!(
+            "exposure {i} is {t}; expected a positive finite relative exposure"
+        )));
+    }
+    Ok(())
 }
 
 /// [`lookup`] of two tables at one code: the index and fraction computed once, the same

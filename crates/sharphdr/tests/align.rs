@@ -496,6 +496,31 @@ fn degenerate_input_is_an_error() {
     assert!(align::estimate(&a, &a, &bad).is_err());
 }
 
+/// Nearest-neighbour rotation about the centre by rounding each source coordinate (the
+/// straightforward version of `mtb::rotate_nearest`), NaN outside.
+fn rotate_rounded(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
+    let (w, h) = (p.width(), p.height());
+    let m = rigid::matrix(
+        &Transform {
+            dx: 0.0,
+            dy: 0.0,
+            theta_deg,
+        },
+        w,
+        h,
+    );
+    Plane::from_fn(w, h, |x, y| {
+        let (xf, yf) = (x as f64, y as f64);
+        let sx = (m[0] * xf + m[1] * yf + m[2]).round();
+        let sy = (m[3] * xf + m[4] * yf + m[5]).round();
+        if sx >= 0.0 && sy >= 0.0 && sx < w as f64 && sy < h as f64 {
+            p.get(sx as usize, sy as usize)
+        } else {
+            f32::NAN
+        }
+    })
+}
+
 #[test]
 fn fast_rotation_matches_rounded_rotation() {
     // the bitmap search's nearest-neighbour rotation truncates s + 0.5 instead of calling
@@ -504,7 +529,7 @@ fn fast_rotation_matches_rounded_rotation() {
     let p = Plane::from_fn(97, 61, |_, _| rng.gen_range(0.0f32..255.0));
     for th in [-3.3, -0.71, 0.0, 0.2, 1.0, 2.9] {
         let fast = align::mtb::rotate_nearest(&p, th);
-        let slow = rigid::rotate_nearest_nan(&p, th);
+        let slow = rotate_rounded(&p, th);
         let differ = fast
             .data()
             .iter()

@@ -71,16 +71,6 @@ pub fn rotate_nearest(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
     out
 }
 
-/// A box pyramid: `[p, p/2, p/4, ...]`, `levels + 1` planes.
-pub fn pyramid(p: &Plane<f32>, levels: usize) -> Vec<Plane<f32>> {
-    let mut v = vec![p.clone()];
-    for _ in 0..levels {
-        let next = downsample(v.last().expect("non-empty"));
-        v.push(next);
-    }
-    v
-}
-
 /// Median of the finite values of `p` (see [`percentile`]).
 pub fn median(p: &Plane<f32>) -> f32 {
     percentile(p, 0.5)
@@ -111,19 +101,11 @@ pub fn percentile(p: &Plane<f32>, q: f64) -> f32 {
     127.5
 }
 
-/// The rank at which to threshold both frames of a pair: Ward's median, moved to the middle of
-/// the ranks that are unclipped in both frames when one of them is clipped at more than its
-/// lower or upper half (a short exposure that is mostly black has a median of 0, and its
-/// median bitmap is noise). The same rank in both frames picks the same scene radiance.
-pub fn pair_quantile(reference: &Plane<f32>, moving: &Plane<f32>) -> f64 {
-    let frac = |p: &Plane<f32>, f: &dyn Fn(f32) -> bool| {
-        p.data().iter().filter(|&&v| f(v)).count() as f64 / p.len().max(1) as f64
-    };
-    let clip = |p: &Plane<f32>| (frac(p, &|v| v <= 2.0), frac(p, &|v| v >= 253.0));
-    pair_quantile_of(clip(reference), clip(moving))
-}
-
-/// [`pair_quantile`] from each frame's fractions of pixels at most code 2 and at least 253.
+/// The rank at which to threshold both frames of a pair, from each frame's fractions of pixels
+/// at most code 2 and at least 253: Ward's median, moved to the middle of the ranks that are
+/// unclipped in both frames when one of them is clipped at more than its lower or upper half
+/// (a short exposure that is mostly black has a median of 0, and its median bitmap is noise).
+/// The same rank in both frames picks the same scene radiance.
 pub fn pair_quantile_of(reference: (f64, f64), moving: (f64, f64)) -> f64 {
     let lo = reference.0.max(moving.0);
     let hi = 1.0 - reference.1.max(moving.1);
@@ -160,7 +142,7 @@ impl Mtb {
         Mtb::with_quantile(p, 0.5)
     }
 
-    /// Bitmaps of `p` thresholded at its `q`-quantile (see [`pair_quantile`]).
+    /// Bitmaps of `p` thresholded at its `q`-quantile (see [`pair_quantile_of`]).
     pub fn with_quantile(p: &Plane<f32>, q: f64) -> Mtb {
         let (w, h) = (p.width(), p.height());
         let wpr = w.div_ceil(64).max(1);

@@ -209,38 +209,6 @@ pub fn warp_plane_nan(p: &Plane<f32>, t: &Transform) -> Plane<f32> {
     out
 }
 
-/// Rotates one plane about its centre by nearest-neighbour sampling (`t`'s shift ignored),
-/// NaN outside. Used by the bitmap search.
-pub fn rotate_nearest_nan(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
-    let (w, h) = (p.width(), p.height());
-    let m = matrix(
-        &Transform {
-            dx: 0.0,
-            dy: 0.0,
-            theta_deg,
-        },
-        w,
-        h,
-    );
-    let mut out = Plane::<f32>::new(w, h);
-    out.data_mut()
-        .par_chunks_mut(w.max(1))
-        .enumerate()
-        .for_each(|(y, row)| {
-            for (x, v) in row.iter_mut().enumerate() {
-                let (xf, yf) = (x as f64, y as f64);
-                let sx = (m[0] * xf + m[1] * yf + m[2]).round();
-                let sy = (m[3] * xf + m[4] * yf + m[5]).round();
-                *v = if sx >= 0.0 && sy >= 0.0 && sx < w as f64 && sy < h as f64 {
-                    p.get(sx as usize, sy as usize)
-                } else {
-                    f32::NAN
-                };
-            }
-        });
-    out
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -124,16 +124,7 @@ pub(crate) fn check_inputs(frames: &[Image], valid: &[Plane<u8>], exposures: &[f
             )));
         }
     }
-    if let Some((i, t)) = exposures
-        .iter()
-        .enumerate()
-        .find(|(_, t)| !(t.is_finite() && **t > 0.0))
-    {
-        return Err(Error::InvalidParameter(format!(
-            "exposure {i} is {t}; expected a positive finite relative exposure"
-        )));
-    }
-    Ok(())
+    crate::merge::check_exposures(exposures)
 }
 
 /// Half-width (codes) of the running mean applied after the monotone fit.
