@@ -428,6 +428,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
                     "method": format!("{:?}", settings.deblur.method).to_lowercase(),
                     "kernel_size": kernel_size,
                     "iterations": rec.iterations,
+                    "low_frequency_change_stops": rec.deblur_check.map(|c| c.0),
+                    "rejected": rec.deblur_check.map(|c| c.1),
                     "kernel_centroids": rec.kernels.iter().map(|k| k.centroid()).collect::<Vec<_>>(),
                 })
             },

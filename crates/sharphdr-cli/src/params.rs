@@ -66,7 +66,7 @@ impl Settings {
                 s.deblur.crop_size = 256;
                 s.deblur.latent_iterations = 15;
                 s.deblur.final_iterations = 20;
-                s.deblur.kernel_iterations = 15;
+                s.deblur.kernel_iterations = 40;
                 s.response.samples = 500;
             }
             Preset::Best => {
@@ -75,7 +75,7 @@ impl Settings {
                 s.deblur.crop_size = 512;
                 s.deblur.latent_iterations = 40;
                 s.deblur.final_iterations = 80;
-                s.deblur.kernel_iterations = 50;
+                s.deblur.kernel_iterations = 200;
                 s.response.samples = 2000;
             }
         }
@@ -297,6 +297,12 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
         "dimensionless",
         ">= 0",
         "Tikhonov weight on kernel taps relative to the data energy per tap",
+    ),
+    (
+        "deblur.max_low_frequency_change",
+        "stops",
+        "> 0",
+        "default method: its result is rejected (the classic merge is written, with a warning) when its 16x16 block means move more than this (RMS log2) from the merge's",
     ),
     (
         "deblur.kernel_threshold",

@@ -41,6 +41,10 @@ pub struct Reconstruction {
     pub kernels: Vec<Kernel>,
     /// The deblur loop's record per iteration (empty when it did not run).
     pub iterations: Vec<IterationRecord>,
+    /// When deblurring ran: how far its result's low frequencies moved from the merge's
+    /// (stops, [`deblur::low_frequency_change`]) and whether it was rejected for it (then
+    /// `radiance` is the merge).
+    pub deblur_check: Option<(f64, bool)>,
     pub response: ResponseCurve,
     /// Per frame (sorted order), its motion against the reference.
     pub alignment: Vec<Transform>,
@@ -246,6 +250,7 @@ pub fn reconstruct_with(
 
     // ---- deblur ----
     cancel.check()?;
+    let mut deblur_check = None;
     let (radiance, classic, curve, kernels, iterations) = match &params.deblur {
         None => (merged.radiance, None, curve, Vec::new(), Vec::new()),
         Some(dp) => {
@@ -261,6 +266,15 @@ pub fn reconstruct_with(
             };
             let out = deblur::deblur(&input, dp, progress)?;
             timings.push(("deblur", t0.elapsed().as_secs_f64() * 1e3));
+            deblur_check = Some((out.low_frequency_change, out.rejected));
+            if out.rejected {
+                warnings.push(format!(
+                    "deblurring rejected: its result's low frequencies moved {:.3} stops RMS from \
+                     the merge's (limit deblur.max_low_frequency_change = {}); the classic merge \
+                     is written instead",
+                    out.low_frequency_change, dp.max_low_frequency_change
+                ));
+            }
             (
                 out.radiance,
                 Some(merged.radiance),
@@ -293,6 +307,7 @@ pub fn reconstruct_with(
         classic,
         kernels,
         iterations,
+        deblur_check,
         response: curve,
         alignment,
         trusted: merged.trusted,

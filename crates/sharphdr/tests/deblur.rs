@@ -240,7 +240,13 @@ fn end_to_end_sharpens_a_blurred_bracket() {
     let sim = simulate(kernels, true, 2);
     let (l0, p0) = errors(&sim.merged, &sim.truth, 16);
     let t = std::time::Instant::now();
-    let out = run(&sim, &DeblurParams::default());
+    // the guard is off: it is calibrated on natural images, and this blocky scene's good
+    // result moves its block means by more than the default limit (see the guard's test)
+    let params = DeblurParams {
+        max_low_frequency_change: 1e3,
+        ..DeblurParams::default()
+    };
+    let out = run(&sim, &params);
     let ms = t.elapsed().as_secs_f64() * 1e3;
     let (l1, p1) = errors(&out.radiance, &sim.truth, 16);
     eprintln!(
@@ -268,9 +274,10 @@ fn end_to_end_sharpens_a_blurred_bracket() {
 }
 
 /// Issue 3's kernel target on the longest frame (NCC >= 0.8): not met yet. The longest frame
-/// is half white-clipped here and its estimate stays near the delta (NCC 0.52).
+/// is half white-clipped here and its estimate stays poor (NCC 0.63 with 100 kernel CG steps,
+/// 0.52 with 30).
 #[test]
-#[ignore = "known failure: longest-frame kernel NCC 0.52 < 0.8"]
+#[ignore = "known failure: longest-frame kernel NCC 0.63 < 0.8"]
 fn longest_frame_kernel_is_recovered() {
     let kernels = vec![Kernel::delta(1), levin(5), levin(3), levin(2), levin(1)];
     let sim = simulate(kernels, true, 2);
@@ -397,4 +404,39 @@ fn dump(path: &str, img: &Image) {
         bytes,
     )
     .unwrap();
+}
+
+/// The default method's guard: a result whose low frequencies moved more than the limit from
+/// the merge's is rejected and the merge is returned unchanged. On this blocky HDR scene a good
+/// result moves the 32-pixel block means by about 0.36 stops (see
+/// `DeblurParams::max_low_frequency_change`), so the limits here bracket the measured value.
+#[test]
+fn the_guard_keeps_the_merge_when_the_result_moves_its_low_frequencies() {
+    let kernels = vec![Kernel::delta(1), levin(5), levin(3), levin(2), levin(1)];
+    let sim = simulate(kernels, true, 2);
+    let quick = DeblurParams {
+        max_iterations: 2,
+        max_low_frequency_change: 1e3,
+        ..DeblurParams::default()
+    };
+    let out = run(&sim, &quick);
+    let change = out.low_frequency_change;
+    eprintln!("low-frequency change {change:.4} stops");
+    assert!(!out.rejected && change.is_finite() && change > 0.0);
+    assert_ne!(out.radiance, sim.merged);
+    let strict = DeblurParams {
+        max_low_frequency_change: change * 0.5,
+        ..quick
+    };
+    let out = run(&sim, &strict);
+    assert!(out.rejected);
+    assert_eq!(out.radiance, sim.merged);
+    // the paper's method is reported whatever it gives
+    let paper = DeblurParams {
+        max_iterations: 2,
+        max_low_frequency_change: 1e-9,
+        ..DeblurParams::paper()
+    };
+    let out = run(&sim, &paper);
+    assert!(!out.rejected && out.radiance != sim.merged);
 }

@@ -84,9 +84,11 @@ pub struct DeblurParams {
     /// Default 0.01.
     pub tolerance: f64,
     /// Gradient prior weight on E relative to the local data precision (dimensionless,
-    /// positive), used by the final full-resolution solve. Default 1e-4, measured on the
-    /// synthetic StillLife bracket (tests/deblur.rs): non-blind PSNR-mu is flat from 1e-6 to
-    /// 3e-3 (32.3-32.9 dB); a static bracket loses 0.9 dB at 1e-3 but nothing at 1e-4.
+    /// positive), used by the final full-resolution solve. Default 1e-2, measured on the dev
+    /// evaluation brackets (memorial and MtTamWest, levin5 and camera3, where the kernels are
+    /// good): PSNR-mu rises from 1e-4 to 1e-2 on all four (e.g. memorial-levin5 25.98 ->
+    /// 28.69 dB before the clamp to the merge's local range) and SSIM peaks at 1e-2; 3e-2 and
+    /// 1e-1 lose SSIM. (The synthetic bracket of tests/deblur.rs is flat over 1e-6..3e-3.)
     pub prior_weight: f64,
     /// Gradient prior weight of the latent solves inside the loop (on the crop), same units
     /// as `prior_weight`. Default 1e-5: the kernel step needs a sharp E.
@@ -95,7 +97,7 @@ pub struct DeblurParams {
     pub latent_iterations: usize,
     /// Conjugate-gradient iterations of the final full-resolution solve, 1..=500. Default 40.
     pub final_iterations: usize,
-    /// Conjugate-gradient iterations of each kernel solve, 1..=500. Default 30.
+    /// Conjugate-gradient iterations of each kernel solve, 1..=500. Default 100.
     pub kernel_iterations: usize,
     /// Tikhonov weight on kernel taps relative to the data energy per tap (dimensionless,
     /// >= 0). Default 1e-3.
@@ -128,6 +130,15 @@ pub struct DeblurParams {
     pub paper_beta2: f64,
     /// The paper's inner latent steps (6-15). Default 10.
     pub paper_latent_steps: usize,
+    /// [`Method::Default`] only: the result is rejected (the merge is kept, and the output
+    /// says so) when its low frequencies moved more than this from the merge's, in stops
+    /// (see [`low_frequency_change`]); deconvolution preserves local means, so a larger
+    /// change means the kernels or the solve went wrong. `> 0`; default 0.15, calibrated on
+    /// the ten blurred dev evaluation brackets (natural images): with 32-pixel blocks the
+    /// results that gain score 0.05-0.12, those that lose 0.20-0.26. A heuristic: on the
+    /// synthetic blocky scene of tests/deblur.rs (edges of 100:1 contrast) a result that gains
+    /// 9 dB moves them by about 0.36 and would be rejected.
+    pub max_low_frequency_change: f64,
     /// Seed for any random choice (none at present; kept for reproducible extensions).
     pub seed: u64,
 }
@@ -139,11 +150,11 @@ impl Default for DeblurParams {
             kernel_size: 31,
             max_iterations: 6,
             tolerance: 0.01,
-            prior_weight: 1e-4,
+            prior_weight: 1e-2,
             loop_prior_weight: 1e-5,
             latent_iterations: 25,
             final_iterations: 40,
-            kernel_iterations: 30,
+            kernel_iterations: 100,
             kernel_regularisation: 1e-3,
             kernel_threshold: 0.05,
             blur_evidence: 0.8,
@@ -157,6 +168,7 @@ impl Default for DeblurParams {
             paper_lambda2: 3.0,
             paper_beta2: 0.8,
             paper_latent_steps: 10,
+            max_low_frequency_change: 0.15,
             seed: 0,
         }
     }
@@ -204,6 +216,12 @@ impl DeblurParams {
             if !(v.is_finite() && v > 0.0) {
                 return bad(format!("invalid {name} {v} (expected > 0)"));
             }
+        }
+        if !(self.max_low_frequency_change.is_finite() && self.max_low_frequency_change > 0.0) {
+            return bad(format!(
+                "invalid max low frequency change {} (expected > 0 stops)",
+                self.max_low_frequency_change
+            ));
         }
         if !(self.kernel_regularisation.is_finite() && self.kernel_regularisation >= 0.0) {
             return bad(format!(
@@ -300,6 +318,12 @@ pub struct DeblurOutput {
     /// One record per outer iteration (the final full-resolution solve adds one more for
     /// [`Method::Default`]).
     pub iterations: Vec<IterationRecord>,
+    /// [`low_frequency_change`] of the deblurred result against the merge, stops.
+    pub low_frequency_change: f64,
+    /// True when [`Method::Default`]'s result was rejected by
+    /// [`DeblurParams::max_low_frequency_change`]: `radiance` is then the merge itself (the
+    /// kernels are still the estimates, for inspection).
+    pub rejected: bool,
 }
 
 /// Estimates kernels and the sharp radiance from an aligned bracket (see the module docs).
@@ -316,10 +340,18 @@ pub fn deblur(
         stage: Stage::Deblur,
         total: params.max_iterations,
     });
-    let out = match params.method {
+    let mut out = match params.method {
         Method::Default => default_method(input, params, progress)?,
         Method::Paper => paper_method(input, params, progress)?,
     };
+    out.low_frequency_change = low_frequency_change(input.initial, &out.radiance);
+    // the paper's method is reported whatever it gives; the default one must not do harm
+    if params.method == Method::Default
+        && !(out.low_frequency_change <= params.max_low_frequency_change)
+    {
+        out.rejected = true;
+        out.radiance = input.initial.clone();
+    }
     progress(Event::Finish {
         stage: Stage::Deblur,
         ms: t0.elapsed().as_secs_f64() * 1e3,
@@ -387,6 +419,40 @@ fn check_input(input: &DeblurInput) -> Result<()> {
 
 // ---------------------------------------------------------------------------------------
 // shared helpers
+
+/// How far `b`'s low frequencies moved from `a`'s, in stops: the root mean square of
+/// `log2(mean_b / mean_a)` over 32x32 blocks of the guide channel (about a default kernel's size), over the blocks where both
+/// means are positive (a non-finite mean counts as a change of 10 stops). Deblurring
+/// preserves local means (kernels sum to one), so a good result scores a few hundredths.
+pub fn low_frequency_change(a: &Image, b: &Image) -> f64 {
+    let (ga, gb) = (a.guide_channel(), b.guide_channel());
+    let (w, h) = (ga.width().min(gb.width()), ga.height().min(gb.height()));
+    let bs = 32;
+    let (mut s, mut n) = (0.0f64, 0usize);
+    for by in 0..h.div_ceil(bs) {
+        for bx in 0..w.div_ceil(bs) {
+            let (mut ma, mut mb) = (0.0f64, 0.0f64);
+            for y in by * bs..((by + 1) * bs).min(h) {
+                for x in bx * bs..((bx + 1) * bs).min(w) {
+                    ma += ga.get(x, y) as f64;
+                    mb += gb.get(x, y) as f64;
+                }
+            }
+            if !(ma.is_finite() && mb.is_finite()) {
+                s += 100.0;
+                n += 1;
+            } else if ma > 0.0 && mb > 0.0 {
+                s += (mb / ma).log2().powi(2);
+                n += 1;
+            }
+        }
+    }
+    if n == 0 {
+        0.0
+    } else {
+        (s / n as f64).sqrt()
+    }
+}
 
 /// A rectangular window of the image embedded with a margin in an FFT grid.
 #[derive(Clone, Copy, Debug)]
@@ -685,6 +751,49 @@ fn choose_crop(input: &DeblurInput, tables: &[[f32; 256]], cw: usize, ch: usize)
     (x, y)
 }
 
+/// Below this fraction of the merge's local minimum, or above this multiple of its local
+/// maximum (over the kernel's footprint), a deconvolved value is an artefact and is clamped.
+/// A sharp image's local extremes lie outside its blurred version's, but not by this much
+/// except for features far smaller than the kernel; the clamp removes the isolated black and
+/// coloured specks that the solve leaves in bright regions only the shortest frame measures
+/// (dev memorial-camera3's windows).
+const CLAMP_LOW: f32 = 0.5;
+const CLAMP_HIGH: f32 = 4.0;
+
+/// `v` clamped per pixel to `[CLAMP_LOW * min, CLAMP_HIGH * max]` of `merge` over the
+/// `(2r+1)^2` window around it.
+fn clamp_to_merge(v: &Plane<f32>, merge: &Plane<f32>, r: usize) -> Plane<f32> {
+    let (lo, hi) = (
+        window_extreme(merge, r, f32::min),
+        window_extreme(merge, r, f32::max),
+    );
+    Plane::from_fn(v.width(), v.height(), |x, y| {
+        let (a, b) = (lo.get(x, y) * CLAMP_LOW, hi.get(x, y) * CLAMP_HIGH);
+        let x = v.get(x, y);
+        if a.is_finite() && b.is_finite() && a <= b {
+            x.clamp(a, b)
+        } else {
+            x
+        }
+    })
+}
+
+/// The minimum or maximum (`pick`) of `p` over the `(2r+1)^2` window around each pixel
+/// (clamped at the borders), separable.
+fn window_extreme(p: &Plane<f32>, r: usize, pick: fn(f32, f32) -> f32) -> Plane<f32> {
+    let (w, h) = (p.width(), p.height());
+    let rows = Plane::from_fn(w, h, |x, y| {
+        (x.saturating_sub(r)..(x + r + 1).min(w))
+            .map(|k| p.get(k, y))
+            .fold(p.get(x, y), pick)
+    });
+    Plane::from_fn(w, h, |x, y| {
+        (y.saturating_sub(r)..(y + r + 1).min(h))
+            .map(|k| rows.get(x, k))
+            .fold(rows.get(x, y), pick)
+    })
+}
+
 /// Rolls a grid image by an integer shift (circular).
 fn roll(v: &[f32], w: usize, h: usize, dx: isize, dy: isize) -> Vec<f32> {
     let mut out = vec![0.0; v.len()];
@@ -963,6 +1072,19 @@ fn default_method(
     if let Some(c) = input.cancel {
         c.check()?;
     }
+    // no frame shows blur: there is nothing to deconvolve, and the solve's prior would only
+    // smooth the merge (a tripod bracket must come out as the classic merge)
+    let delta = Kernel::delta(ks);
+    if kernels.iter().all(|k| *k == delta) {
+        return Ok(DeblurOutput {
+            radiance: input.initial.clone(),
+            kernels,
+            curve: input.curve.clone(),
+            iterations: records,
+            low_frequency_change: 0.0,
+            rejected: false,
+        });
+    }
     let t0 = Instant::now();
     let (radiance, final_energy, final_change) =
         solve_full(input, &kernels, params, &tables, &scales);
@@ -977,6 +1099,8 @@ fn default_method(
         kernels,
         curve: input.curve.clone(),
         iterations: records,
+        low_frequency_change: 0.0,
+        rejected: false,
     })
 }
 
@@ -1058,7 +1182,7 @@ fn solve_full(
             let gy = (y as isize - fwin.y0) as usize;
             (e[gy * fwin.gw + gx] * s).max(0.0)
         });
-        channels.push(plane);
+        channels.push(clamp_to_merge(&plane, &input.initial.channels[c], r));
     }
     (Image::from_planes(channels), final_energy, final_change)
 }
@@ -1187,5 +1311,7 @@ fn paper_method(
         kernels,
         curve: input.curve.clone(),
         iterations: records,
+        low_frequency_change: 0.0,
+        rejected: false,
     })
 }

@@ -1,0 +1,81 @@
+#!/usr/bin/env python3
+"""Deblurring diagnostics on evaluation cases: score and kernel NCC against the truth.
+
+  python3 scripts/deblur_diag.py CASE_DIR... [--bin target/release/sharphdr] [--extra "--method default"]
+
+For each case runs `sharphdr merge` twice (--no-deblur and with EXTRA), scores both with
+../shared/eval/score.py and prints, per frame, the normalised cross-correlation (after the best
+integer shift) of the estimated kernel with the true one.
+"""
+import argparse, json, os, subprocess, sys, tempfile, time
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+EVAL = os.path.join(ROOT, "..", "shared", "eval")
+sys.path.insert(0, EVAL)
+import score, hdrio  # noqa: E402
+from scipy.signal import correlate  # noqa: E402
+
+
+def ncc(a, b):
+    a = np.asarray(a, float); b = np.asarray(b, float)
+    c = correlate(a, b, mode="full")
+    return float(c.max() / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-300))
+
+
+def run(case, binary, extra, tag):
+    truth = json.load(open(os.path.join(case, "truth.json")))
+    files = [os.path.join(case, f["file"]) for f in truth["frames"]]
+    times = open(os.path.join(case, "times.txt")).read().strip()
+    out = tempfile.mkdtemp(prefix="dd-")
+    res = os.path.join(out, "out.exr")
+    os.makedirs(os.path.join(out, "k"))
+    cmd = [binary, "merge", *files, "-o", res, "--response", os.path.join(out, "r.csv"),
+           "--report", os.path.join(out, "rep.json")]
+    if not files[0].endswith(".jpg"):
+        cmd += ["--times", times]
+    cmd += extra
+    if "--no-deblur" not in extra:
+        cmd += ["--kernels", os.path.join(out, "k")]
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, capture_output=True, text=True)
+    dt = time.perf_counter() - t0
+    if p.returncode != 0:
+        print(tag, "FAILED", p.stderr[-500:]); return None
+    gt = hdrio.read_hdr(os.path.join(case, truth["gt"]))
+    s = score.score(hdrio.read_hdr(res), gt, lum_range=score.measurable_range(truth))
+    ks = []
+    kj = os.path.join(out, "k", "kernels.json")
+    if os.path.exists(kj):
+        est = json.load(open(kj))["kernels"]
+        order = np.argsort([f["time"] for f in truth["frames"]])
+        for j, e in enumerate(est):
+            tk = np.array(truth["frames"][order[j]]["kernel"])
+            ks.append((ncc(np.array(e["taps"]).reshape(e["size"], e["size"]), tk), tk.shape[0]))
+    rep = json.load(open(os.path.join(out, "rep.json")))
+    s["lfc"] = (rep.get("deblur") or {}).get("low_frequency_change_stops")
+    return s, dt, ks, out
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("cases", nargs="+")
+    ap.add_argument("--bin", default=os.path.join(ROOT, "target", "release", "sharphdr"))
+    ap.add_argument("--extra", default="--method default")
+    ap.add_argument("--no-base", action="store_true")
+    a = ap.parse_args()
+    for case in a.cases:
+        name = os.path.basename(case.rstrip("/"))
+        if not a.no_base:
+            b = run(case, a.bin, ["--no-deblur"], "base")
+            if b:
+                print(f"{name:28s} nodeblur psnr {b[0]['psnr_mu']:.2f} ssim {b[0]['ssim_mu']:.3f} log2 {b[0]['log2_rmse']:.3f} {b[1]:.1f}s")
+        r = run(case, a.bin, a.extra.split(), "deblur")
+        if r:
+            s, dt, ks, out = r
+            kt = " ".join(f"{n:.2f}/{sz}" for n, sz in ks)
+            print(f"{name:28s} deblur   lfc {s['lfc']} psnr {s['psnr_mu']:.2f} ssim {s['ssim_mu']:.3f} log2 {s['log2_rmse']:.3f} {dt:.1f}s  ncc {kt}  ({out})", flush=True)
+
+
+if __name__ == "__main__":
+    main()
