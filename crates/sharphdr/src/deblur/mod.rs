@@ -133,11 +133,13 @@ pub struct DeblurParams {
     /// [`Method::Default`] only: the result is rejected (the merge is kept, and the output
     /// says so) when its low frequencies moved more than this from the merge's, in stops
     /// (see [`low_frequency_change`]); deconvolution preserves local means, so a larger
-    /// change means the kernels or the solve went wrong. `> 0`; default 0.15, calibrated on
-    /// the ten blurred dev evaluation brackets (natural images): with 32-pixel blocks the
-    /// results that gain score 0.05-0.12, those that lose 0.20-0.26. A heuristic: on the
-    /// synthetic blocky scene of tests/deblur.rs (edges of 100:1 contrast) a result that gains
-    /// 9 dB moves them by about 0.36 and would be rejected.
+    /// change means the kernels or the solve went wrong. `> 0`; default 0.12, calibrated on
+    /// the fifteen dev evaluation brackets (natural images, 32-pixel blocks): the four
+    /// results that gain 0.2-4.7 dB score 0.053-0.103, those that lose 1.8-12.7 dB (one a
+    /// tripod bracket where spurious kernels were found) 0.141-0.38; a thin margin, and a
+    /// heuristic: StillLife-levin5, +0.7 dB, scores 0.20 and is rejected, and on the synthetic
+    /// blocky scene of tests/deblur.rs (edges of 100:1 contrast) a result that gains 10 dB
+    /// scores about 0.36.
     pub max_low_frequency_change: f64,
     /// Seed for any random choice (none at present; kept for reproducible extensions).
     pub seed: u64,
@@ -168,7 +170,7 @@ impl Default for DeblurParams {
             paper_lambda2: 3.0,
             paper_beta2: 0.8,
             paper_latent_steps: 10,
-            max_low_frequency_change: 0.15,
+            max_low_frequency_change: 0.12,
             seed: 0,
         }
     }
