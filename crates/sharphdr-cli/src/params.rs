@@ -51,8 +51,9 @@ impl Settings {
         let mut s = Settings {
             stages: Stages {
                 align: true,
-                // Opt-in until the joint deblurring beats the classic merge on the evaluation
-                // brackets (issue 3): `--method default|paper` turns it on.
+                // Opt-in while the joint deblurring costs about 100x the classic merge and
+                // helps only where its kernels come out right (issue 3): `--method
+                // default|paper` turns it on.
                 deblur: false,
             },
             align: AlignParams::default(),
