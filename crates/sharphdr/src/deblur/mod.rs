@@ -348,9 +348,9 @@ pub fn deblur(
     };
     out.low_frequency_change = low_frequency_change(input.initial, &out.radiance);
     // the paper's method is reported whatever it gives; the default one must not do harm
-    if params.method == Method::Default
-        && !(out.low_frequency_change <= params.max_low_frequency_change)
-    {
+    // (a NaN change counts as over the limit)
+    let within = out.low_frequency_change <= params.max_low_frequency_change;
+    if params.method == Method::Default && !within {
         out.rejected = true;
         out.radiance = input.initial.clone();
     }
