@@ -624,6 +624,81 @@ mod tests {
         }
     }
 
+    /// The response recovered from compact frames and their motions is the one recovered
+    /// from the warped frames, bit for bit (8-bit RGB and 16-bit grey, the reference at the
+    /// identity), and does not depend on the thread count.
+    #[test]
+    fn recover_warped_is_recover_of_warped_frames_bit_for_bit() {
+        let (w, h) = (97, 71);
+        let ts = [
+            Transform {
+                dx: 3.25,
+                dy: -1.5,
+                theta_deg: 0.8,
+            },
+            Transform {
+                dx: -7.0,
+                dy: 2.0,
+                theta_deg: 0.0,
+            },
+            Transform::default(),
+            Transform {
+                dx: 0.4,
+                dy: 0.7,
+                theta_deg: -2.5,
+            },
+        ];
+        let exposures = [0.25, 0.5, 1.0, 2.0];
+        for (nc, bits) in [(3, 8), (1, 16)] {
+            let codes: Vec<Codes> = exposures
+                .iter()
+                .map(|&t| {
+                    let mut v = Vec::with_capacity(w * h * nc);
+                    for y in 0..h {
+                        for x in 0..w {
+                            for c in 0..nc {
+                                let e = (0.02 + (x as f64 / w as f64).powi(2) * 1.5)
+                                    * (1.0 + 0.3 * ((y / 9) % 3) as f64)
+                                    * (1.0 - 0.1 * c as f64)
+                                    * t;
+                                v.push((e.min(1.0).powf(1.0 / 2.2) * 65535.0).round());
+                            }
+                        }
+                    }
+                    let data = if bits == 8 {
+                        CodeData::U8(v.iter().map(|&s| (s / 257.0).round() as u8).collect())
+                    } else {
+                        CodeData::U16(v.iter().map(|&s| s as u16).collect())
+                    };
+                    Codes::new(w, h, nc, data)
+                })
+                .collect();
+            let (frames, valid): (Vec<Image>, Vec<Plane<u8>>) =
+                codes.iter().zip(&ts).map(|(c, t)| warp_codes(c, t)).unzip();
+            let p = crate::response::ResponseParams {
+                samples: 300,
+                ..Default::default()
+            };
+            let a = crate::response::recover(&frames, &valid, &exposures, 2, &p).unwrap();
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let b = pool.install(|| {
+                    crate::response::recover_warped(&codes, &ts, &exposures, 2, &p).unwrap()
+                });
+                for (ga, gb) in a.g.iter().zip(&b.g) {
+                    let ba: Vec<u64> = ga.iter().map(|v| v.to_bits()).collect();
+                    let bb: Vec<u64> = gb.iter().map(|v| v.to_bits()).collect();
+                    assert_eq!(ba, bb, "{nc} {bits} {threads}");
+                }
+            }
+            assert!(crate::response::recover_warped(&codes, &ts[..2], &exposures, 2, &p).is_err());
+            assert!(crate::response::recover_warped(&codes, &ts, &exposures, 9, &p).is_err());
+        }
+    }
+
     /// The subsample the response is recovered from holds exactly the warped frame's values
     /// and validity at every `step`-th pixel.
     #[test]

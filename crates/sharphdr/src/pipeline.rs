@@ -56,11 +56,13 @@ pub struct Reconstruction {
 /// Runs align -> response -> merge on a loaded bracket (consumed: its frames' memory is
 /// reused or freed as the stages go).
 ///
-/// Memory: frames up to [`RESPONSE_MAX_PIXELS`] (and every frame when deblurring) are
-/// warped once into `f32`; larger frames stay compact ([`Codes`]) and are warped strip by
-/// strip inside the merge ([`merge::merge_warped`]), the response recovered from a warped
-/// subsample ([`rigid::warp_sampled`]). With [`Params::max_memory`] the bracket is refused
-/// up front when [`memory_need`] exceeds it.
+/// Memory: when deblurring, every frame is warped once into `f32` (the deblurring needs
+/// them whole). Otherwise the frames stay compact ([`Codes`], unwarped): the merge warps them
+/// strip by strip ([`merge::merge_warped`]), and the response is recovered from the pixels
+/// its sampler looks at, resampled on demand ([`response::recover_warped`]); frames above
+/// [`RESPONSE_MAX_PIXELS`] recover it from a warped subsample ([`rigid::warp_sampled`]).
+/// Both paths give the same result, bit for bit. With [`Params::max_memory`] the bracket is
+/// refused up front when [`memory_need`] exceeds it.
 pub fn reconstruct(
     bracket: Bracket,
     params: &Params,
@@ -171,13 +173,14 @@ pub fn reconstruct_with(
         .map(|f| std::mem::replace(&mut f.codes, Codes::new(0, 0, 1, CodeData::U8(Vec::new()))))
         .collect();
     drop(bracket);
-    // full-frame path (frames up to RESPONSE_MAX_PIXELS, or deblurring): every frame warped
-    // once into f32 (its compact codes dropped as it goes); otherwise the frames stay compact
-    // and unwarped, the response is recovered from a warped subsample and the merge warps
-    // strip by strip. Both paths give the same merge for the same curve (merge_warped's
-    // contract), and a step of 1 samples every pixel: the path does not change results.
+    // full-frame path (deblurring): every frame warped once into f32 (its compact codes
+    // dropped as it goes); otherwise the frames stay compact and unwarped, the response is
+    // recovered from resampled pixels (a warped subsample above RESPONSE_MAX_PIXELS) and the
+    // merge warps strip by strip. Both paths give the same merge and the same curve (the
+    // contracts of merge_warped and recover_warped, bit for bit); the subsample is the only
+    // change of result, and only for frames above RESPONSE_MAX_PIXELS.
     let step = response_step(w, h);
-    let full = step == 1 || deblurring;
+    let full = deblurring;
     let mut warped: Vec<(Image, Plane<u8>)> = Vec::new();
     let mut compact: Vec<Codes> = Vec::new();
     if full {
@@ -208,6 +211,13 @@ pub fn reconstruct_with(
         None if full => {
             response::recover(&frames, &valid, &exposures, reference, &params.response)?
         }
+        None if step == 1 => response::recover_warped(
+            &compact,
+            &alignment,
+            &exposures,
+            reference,
+            &params.response,
+        )?,
         None => {
             let (sub, sub_valid): (Vec<Image>, Vec<Plane<u8>>) = compact
                 .iter()
@@ -317,11 +327,10 @@ pub struct Shape {
     pub frames: usize,
 }
 
-/// Frames of at most this many pixels take the full-frame path (warped once into `f32`, the
-/// response recovered from every pixel); larger frames stay compact and are warped strip by
-/// strip in the merge, the response recovered from a warped subsample of at most this many
-/// pixels (the sampler takes about 400 000 candidates from a grid anyway). 4 megapixels:
-/// the 2000x1500 frames of the speed target take the full-frame path.
+/// Frames of at most this many pixels recover the response from every pixel (the sampler's
+/// grid of about 400 000 candidates, read from the compact frames); larger frames recover it
+/// from a warped subsample of at most this many pixels. 4 megapixels: the 2000x1500 frames
+/// of the speed target use every pixel.
 pub const RESPONSE_MAX_PIXELS: usize = 4_000_000;
 
 /// The subsampling step of the response recovery for a `w` x `h` frame: the smallest step
@@ -408,17 +417,18 @@ pub fn memory_need(shape: &Shape, deblur: bool, align_at_once: usize) -> u64 {
     let out = f32_frame + p; // radiance + trusted map
     let write = 3 * f32_frame; // radiance, EXR/preview buffers
     let step = response_step(shape.width, shape.height) as u64;
-    let work = if step == 1 || deblur {
-        // every frame warped in f32 with its mask, the flatness map, the output
+    let work = if deblur {
+        // every frame warped in f32 with its mask, the flatness map, the output, the solves
         let frames = n * (f32_frame + p);
-        let mut m = frames + 12 * p + out;
-        if deblur {
-            m += DEBLUR_F32_IMAGES * f32_frame;
-        }
-        m
+        frames + 12 * p + out + DEBLUR_F32_IMAGES * f32_frame
     } else {
-        let sub = p.div_ceil(step * step);
-        let response = codes + n * sub * (nc * 4 + 1) + 12 * sub;
+        // compact frames; the response's flatness map (or warped subsample), then the output
+        let response = if step == 1 {
+            codes + 12 * p
+        } else {
+            let sub = p.div_ceil(step * step);
+            codes + n * sub * (nc * 4 + 1) + 12 * sub
+        };
         response.max(codes + out)
     };
     BASE_BYTES + decode.max(align).max(work).max(write)
@@ -441,23 +451,26 @@ mod tests {
 
     /// The estimate against the measured peaks (release, 2 threads; scripts/bench_memory.sh,
     /// scripts/bench_vs_opencv.py, a deblur run): 7 x 24 MP 797 MiB aligning one frame at a
-    /// time and 848 MiB two at a time, 5 x 6 MP 302 MiB, 5 x 3 MP 272 MiB and 669 MiB with
+    /// time and 848 MiB two at a time, 5 x 6 MP 302 MiB, 5 x 3 MP 133 MiB and 669 MiB with
     /// deblurring. Never below the measurement (3 % slack for run-to-run variation of the
     /// allocator), at most 35 % above it (a budget check that refuses what would fit is a
     /// nuisance, not a failure).
     #[test]
     fn memory_need_matches_the_measured_peaks() {
         let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
-        for (s, deblur, k, measured) in [
-            (shape(6000, 4000, 7), false, 1, 797.0),
-            (shape(6000, 4000, 7), false, 2, 848.0),
-            (shape(3000, 2000, 5), false, 2, 302.0),
-            (shape(2000, 1500, 5), false, 2, 272.0),
-            (shape(2000, 1500, 5), true, 2, 669.0),
+        // 5 x 3 MP without deblurring (compact frames, nothing warped in full) peaks well
+        // below its phase estimate, whose fixed overhead (BASE_BYTES) is sized for the larger
+        // brackets: up to 55 % above the measurement there
+        for (s, deblur, k, measured, over) in [
+            (shape(6000, 4000, 7), false, 1, 797.0, 1.35),
+            (shape(6000, 4000, 7), false, 2, 848.0, 1.35),
+            (shape(3000, 2000, 5), false, 2, 302.0, 1.35),
+            (shape(2000, 1500, 5), false, 2, 133.0, 1.55),
+            (shape(2000, 1500, 5), true, 2, 669.0, 1.35),
         ] {
             let est = mib(memory_need(&s, deblur, k));
             let r = est / measured;
-            assert!((0.97..=1.35).contains(&r), "{s:?} {k}: {est} vs {measured}");
+            assert!((0.97..=over).contains(&r), "{s:?} {k}: {est} vs {measured}");
         }
         // more frames aligned at once, deblurring, 16-bit: never less
         let s = shape(6000, 4000, 7);

@@ -150,44 +150,159 @@ pub(crate) fn warp_row<F: Fn(usize, usize) -> f32, O: AsMut<[f32]>>(
     outs: &mut [O],
     mask: &mut [u8],
 ) {
+    let yf = y as f64;
+    let (bx, by) = (m[1] * yf + m[2], m[4] * yf + m[5]);
+    for j in 0..mask.len() {
+        let xf = (j * step) as f64;
+        let sx = m[0] * xf + bx;
+        let sy = m[3] * xf + by;
+        sample_into(w, h, sx, sy, get, outs, mask, j);
+    }
+}
+
+/// The bilinear sample of every channel at source position `(sx, sy)` into `outs[c][j]`, its
+/// validity into `mask[j]` (outside `[0, w-1] x [0, h-1]`, with a margin of 1e-6 px: value 0,
+/// mask 0): the kernel of every warp of this module.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn sample_into<F: Fn(usize, usize) -> f32, O: AsMut<[f32]>>(
+    w: usize,
+    h: usize,
+    sx: f64,
+    sy: f64,
+    get: &F,
+    outs: &mut [O],
+    mask: &mut [u8],
+    j: usize,
+) {
+    const EPS: f64 = 1e-6;
+    let (wmax, hmax) = (w as f64 - 1.0, h as f64 - 1.0);
+    if !(sx >= -EPS && sy >= -EPS && sx <= wmax + EPS && sy <= hmax + EPS) {
+        mask[j] = 0;
+        for o in outs.iter_mut() {
+            o.as_mut()[j] = 0.0;
+        }
+        return;
+    }
+    let sx = sx.clamp(0.0, wmax);
+    let sy = sy.clamp(0.0, hmax);
+    // truncation is floor for non-negative values
+    let x0 = (sx as usize).min(w.saturating_sub(2));
+    let y0 = (sy as usize).min(h.saturating_sub(2));
+    let fx = (sx - x0 as f64) as f32;
+    let fy = (sy - y0 as f64) as f32;
+    let x1 = (x0 + 1).min(w - 1);
+    let y1 = (y0 + 1).min(h - 1);
+    let (i00, i01, i10, i11) = (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
+    mask[j] = 1;
+    for (c, o) in outs.iter_mut().enumerate() {
+        let (a, b, cc, e) = (get(c, i00), get(c, i01), get(c, i10), get(c, i11));
+        // fx = 0 (fy = 0) returns the left (top) value exactly
+        let top = if fx == 0.0 { a } else { a + (b - a) * fx };
+        let bot = if fx == 0.0 { cc } else { cc + (e - cc) * fx };
+        o.as_mut()[j] = if fy == 0.0 {
+            top
+        } else {
+            top + (bot - top) * fy
+        };
+    }
+}
+
+/// Whether output pixel `(x, y)` of a warp with matrix `m` of a `w` x `h` source samples
+/// inside the frame: the validity [`warp_row`] gives it, bit for bit.
+#[inline]
+#[cfg(test)]
+pub(crate) fn inside(w: usize, h: usize, m: &[f64; 6], x: usize, y: usize) -> bool {
     const EPS: f64 = 1e-6;
     let (wmax, hmax) = (w as f64 - 1.0, h as f64 - 1.0);
     let yf = y as f64;
     let (bx, by) = (m[1] * yf + m[2], m[4] * yf + m[5]);
-    for (j, mj) in mask.iter_mut().enumerate() {
-        let xf = (j * step) as f64;
-        let sx = m[0] * xf + bx;
-        let sy = m[3] * xf + by;
-        if !(sx >= -EPS && sy >= -EPS && sx <= wmax + EPS && sy <= hmax + EPS) {
-            *mj = 0;
-            for o in outs.iter_mut() {
-                o.as_mut()[j] = 0.0;
+    let xf = x as f64;
+    let sx = m[0] * xf + bx;
+    let sy = m[3] * xf + by;
+    sx >= -EPS && sy >= -EPS && sx <= wmax + EPS && sy <= hmax + EPS
+}
+
+/// The output pixels `lo..hi` of row `y` that [`inside`] accepts (`lo >= hi`: none). The
+/// source position is monotonic along a row (a product by a constant, then a sum with a
+/// constant, both rounded monotonically), so each of the four bounds holds on a half-line and
+/// their intersection is one interval: found by bisection, the same set as testing every pixel.
+pub(crate) fn inside_span(w: usize, h: usize, m: &[f64; 6], y: usize) -> (usize, usize) {
+    const EPS: f64 = 1e-6;
+    let (wmax, hmax) = (w as f64 - 1.0, h as f64 - 1.0);
+    let yf = y as f64;
+    let (bx, by) = (m[1] * yf + m[2], m[4] * yf + m[5]);
+    let sx = |x: usize| m[0] * x as f64 + bx;
+    let sy = |x: usize| m[3] * x as f64 + by;
+    let conds: [&dyn Fn(usize) -> bool; 4] = [
+        &|x| sx(x) >= -EPS,
+        &|x| sy(x) >= -EPS,
+        &|x| sx(x) <= wmax + EPS,
+        &|x| sy(x) <= hmax + EPS,
+    ];
+    let (mut lo, mut hi) = (0usize, w);
+    for c in conds {
+        if w == 0 {
+            break;
+        }
+        let (a, b) = (c(0), c(w - 1));
+        let span = match (a, b) {
+            (true, true) => (0, w),
+            (false, false) => (0, 0),
+            // true up to a point: the first false
+            (true, false) => {
+                let (mut l, mut r) = (0, w - 1); // c(l) true, c(r) false
+                while r - l > 1 {
+                    let mid = l + (r - l) / 2;
+                    if c(mid) {
+                        l = mid
+                    } else {
+                        r = mid
+                    }
+                }
+                (0, r)
             }
-            continue;
-        }
-        let sx = sx.clamp(0.0, wmax);
-        let sy = sy.clamp(0.0, hmax);
-        // truncation is floor for non-negative values
-        let x0 = (sx as usize).min(w.saturating_sub(2));
-        let y0 = (sy as usize).min(h.saturating_sub(2));
-        let fx = (sx - x0 as f64) as f32;
-        let fy = (sy - y0 as f64) as f32;
-        let x1 = (x0 + 1).min(w - 1);
-        let y1 = (y0 + 1).min(h - 1);
-        let (i00, i01, i10, i11) = (y0 * w + x0, y0 * w + x1, y1 * w + x0, y1 * w + x1);
-        *mj = 1;
-        for (c, o) in outs.iter_mut().enumerate() {
-            let (a, b, cc, e) = (get(c, i00), get(c, i01), get(c, i10), get(c, i11));
-            // fx = 0 (fy = 0) returns the left (top) value exactly
-            let top = if fx == 0.0 { a } else { a + (b - a) * fx };
-            let bot = if fx == 0.0 { cc } else { cc + (e - cc) * fx };
-            o.as_mut()[j] = if fy == 0.0 {
-                top
-            } else {
-                top + (bot - top) * fy
-            };
-        }
+            // false up to a point: the first true
+            (false, true) => {
+                let (mut l, mut r) = (0, w - 1); // c(l) false, c(r) true
+                while r - l > 1 {
+                    let mid = l + (r - l) / 2;
+                    if c(mid) {
+                        r = mid
+                    } else {
+                        l = mid
+                    }
+                }
+                (r, w)
+            }
+        };
+        lo = lo.max(span.0);
+        hi = hi.min(span.1);
     }
+    (lo, hi.max(lo))
+}
+
+/// The value of one channel at output pixel `(x, y)` of a warp with matrix `m` of a `w` x `h`
+/// source read through `get(pixel index)`: exactly the value [`warp_row`] gives there;
+/// `None` outside the frame (where the warp writes 0 with mask 0).
+#[inline]
+pub(crate) fn warp_pixel<F: Fn(usize) -> f32>(
+    w: usize,
+    h: usize,
+    m: &[f64; 6],
+    x: usize,
+    y: usize,
+    get: &F,
+) -> Option<f32> {
+    let mut out = [[0.0f32; 1]];
+    let mut mask = [0u8; 1];
+    // one output pixel: a row of length 1 whose pixel 0 sits at x (step x, y offset kept)
+    let yf = y as f64;
+    let (bx, by) = (m[1] * yf + m[2], m[4] * yf + m[5]);
+    let xf = x as f64;
+    let (sx, sy) = (m[0] * xf + bx, m[3] * xf + by);
+    sample_into(w, h, sx, sy, &|_, k| get(k), &mut out, &mut mask, 0);
+    (mask[0] == 1).then_some(out[0][0])
 }
 
 /// Warps one plane (bilinear), NaN where the sample falls outside. Used by the estimator.
@@ -212,6 +327,52 @@ pub fn warp_plane_nan(p: &Plane<f32>, t: &Transform) -> Plane<f32> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The per-pixel kernels agree with the row warp: [`inside`], [`inside_span`] and
+    /// [`warp_pixel`] give its mask and values, bit for bit.
+    #[test]
+    fn pixel_kernels_match_the_row_warp() {
+        let (w, h) = (57, 43);
+        let u8s: Vec<u8> = (0..w * h * 3)
+            .map(|i| ((i * 37 + i / 7) % 256) as u8)
+            .collect();
+        let codes = Codes::new(w, h, 3, CodeData::U8(u8s));
+        for t in [
+            Transform {
+                dx: 2.5,
+                dy: -4.25,
+                theta_deg: 1.7,
+            },
+            Transform {
+                dx: -30.0,
+                dy: 7.125,
+                theta_deg: -9.0,
+            },
+            Transform {
+                dx: 0.0,
+                dy: 100.0,
+                theta_deg: 0.0,
+            },
+        ] {
+            let (img, mask) = warp_codes(&codes, &t);
+            let m = matrix(&t, w, h);
+            for y in 0..h {
+                let (lo, hi) = inside_span(w, h, &m, y);
+                for x in 0..w {
+                    let ok = mask.get(x, y) == 1;
+                    assert_eq!(inside(w, h, &m, x, y), ok);
+                    assert_eq!((lo..hi).contains(&x), ok, "{x},{y}");
+                    for c in 0..3 {
+                        let v = warp_pixel(w, h, &m, x, y, &|k| codes.at(k * 3 + c));
+                        assert_eq!(v.is_some(), ok);
+                        if let Some(v) = v {
+                            assert_eq!(v.to_bits(), img.channels[c].get(x, y).to_bits());
+                        }
+                    }
+                }
+            }
+        }
+    }
 
     /// The warp of compact codes is the warp of their `f32` form, bit for bit (8- and 16-bit,
     /// identity included), and leaves 0 with mask 0 outside.

@@ -4,8 +4,9 @@ pub mod debevec1997;
 pub mod sampling;
 pub mod weights;
 
+use crate::align::{rigid, Transform};
 use crate::error::{Error, Result};
-use crate::image::{Image, Plane};
+use crate::image::{Codes, Image, Plane};
 
 /// The inverse camera response per channel: `g[c][z]` is the natural log of the relative
 /// exposure that produces code z in channel c. Monotonic non-decreasing; green (or the only
@@ -191,15 +192,115 @@ pub fn recover(
     params: &ResponseParams,
 ) -> Result<ResponseCurve> {
     check_inputs(frames, valid, exposures)?;
-    if frames.len() < 2 {
+    check_params(frames.len(), reference, params)?;
+    let flat = sampling::flatness(&frames[reference]);
+    solve_curves(
+        frames.len(),
+        frames[0].n_channels(),
+        &flat,
+        &|f, c, idx| frames[f].channels[c].data()[idx],
+        &|idx| valid.iter().all(|v| v.data()[idx] != 0),
+        exposures,
+        reference,
+        params,
+    )
+}
+
+/// [`recover`] on compact, unwarped frames and their motions against the reference (the
+/// identity for the reference): the same curve, bit for bit, as `recover` on the frames
+/// warped by [`rigid::warp_codes`], without warping them: only the pixels the sampler
+/// looks at are resampled (the warp's own kernel, [`rigid::warp_pixel`]), and validity is
+/// the warp's, computed from the motion.
+pub fn recover_warped(
+    codes: &[Codes],
+    transforms: &[Transform],
+    exposures: &[f64],
+    reference: usize,
+    params: &ResponseParams,
+) -> Result<ResponseCurve> {
+    if codes.is_empty() {
+        return Err(Error::Bracket("no frames given".into()));
+    }
+    if transforms.len() != codes.len() || exposures.len() != codes.len() {
+        return Err(Error::InvalidParameter(format!(
+            "{} frames but {} transforms and {} exposures; expected one of each per frame",
+            codes.len(),
+            transforms.len(),
+            exposures.len()
+        )));
+    }
+    let (w, h, nc) = (codes[0].width(), codes[0].height(), codes[0].n_channels());
+    for (i, f) in codes.iter().enumerate() {
+        if f.width() != w || f.height() != h || f.n_channels() != nc {
+            return Err(Error::Bracket(format!(
+                "frame {i} is {}x{} with {} channel(s); frame 0 is {w}x{h} with {nc}",
+                f.width(),
+                f.height(),
+                f.n_channels()
+            )));
+        }
+    }
+    crate::merge::check_exposures(exposures)?;
+    check_params(codes.len(), reference, params)?;
+    let mats: Vec<Option<[f64; 6]>> = transforms
+        .iter()
+        .map(|t| (!rigid::is_identity(t)).then(|| rigid::matrix(t, w, h)))
+        .collect();
+    let value = |f: usize, c: usize, idx: usize| -> f32 {
+        let codes = &codes[f];
+        match &mats[f] {
+            None => codes.at(idx * nc + c),
+            Some(m) => rigid::warp_pixel(w, h, m, idx % w, idx / w, &|k| codes.at(k * nc + c))
+                .unwrap_or(0.0),
+        }
+    };
+    let flat = match &mats[reference] {
+        None => sampling::flatness_of(&codes[reference].guide()),
+        Some(_) => {
+            let (img, _) = rigid::warp_codes(&codes[reference], &transforms[reference]);
+            sampling::flatness_of(img.guide_channel())
+        }
+    };
+    // valid in every frame: the warps' masks, computed from the motions; each mask is an
+    // interval of every row ([`rigid::inside_span`])
+    let spans: Vec<(usize, usize)> = {
+        use rayon::prelude::*;
+        (0..h)
+            .into_par_iter()
+            .map(|y| {
+                mats.iter()
+                    .flatten()
+                    .map(|m| rigid::inside_span(w, h, m, y))
+                    .fold((0, w), |a, b| (a.0.max(b.0), a.1.min(b.1)))
+            })
+            .collect()
+    };
+    let valid = |idx: usize| {
+        let (lo, hi) = spans[idx / w];
+        (lo..hi).contains(&(idx % w))
+    };
+    solve_curves(
+        codes.len(),
+        nc,
+        &flat,
+        &value,
+        &valid,
+        exposures,
+        reference,
+        params,
+    )
+}
+
+/// Parameter checks shared by [`recover`] and [`recover_warped`].
+fn check_params(n: usize, reference: usize, params: &ResponseParams) -> Result<()> {
+    if n < 2 {
         return Err(Error::Bracket(
             "response recovery needs at least two exposures".into(),
         ));
     }
-    if reference >= frames.len() {
+    if reference >= n {
         return Err(Error::InvalidParameter(format!(
-            "reference frame {reference} is out of range; there are {} frames",
-            frames.len()
+            "reference frame {reference} is out of range; there are {n} frames"
         )));
     }
     if !(params.smoothness.is_finite() && (0.0..=1e6).contains(&params.smoothness)) {
@@ -214,44 +315,66 @@ pub fn recover(
             params.samples
         )));
     }
-    let n = frames.len();
-    let nc = frames[0].n_channels();
+    Ok(())
+}
+
+/// The per-channel solves, monotone fits and colour balance of [`recover`] on a bracket of
+/// `n` frames of `nc` channels read through `value(frame, channel, pixel index)` (aligned
+/// codes) and `valid(pixel index)` (valid in every frame), with the reference's flatness map.
+#[allow(clippy::too_many_arguments)]
+fn solve_curves(
+    n: usize,
+    nc: usize,
+    flat: &Plane<f32>,
+    value: &(dyn Fn(usize, usize, usize) -> f32 + Sync),
+    valid: &(dyn Fn(usize) -> bool + Sync),
+    exposures: &[f64],
+    reference: usize,
+    params: &ResponseParams,
+) -> Result<ResponseCurve> {
+    use rayon::prelude::*;
     let log_t: Vec<f64> = exposures.iter().map(|t| t.ln()).collect();
+    // the channels are independent: solved in parallel, errors reported in channel order
+    let per_channel: Vec<Result<([f64; 256], [f64; 256])>> = (0..nc)
+        .into_par_iter()
+        .map(|c| {
+            let idx = sampling::select_with(
+                &|idx| value(reference, c, idx),
+                &|idx| valid(idx),
+                flat,
+                c,
+                params.samples,
+                params.seed,
+            );
+            let mut codes = Vec::with_capacity(idx.len() * n);
+            let mut count = [0.0f64; 256];
+            for &p in &idx {
+                for f in 0..n {
+                    let z = sampling::round_code(value(f, c, p)).clamp(0.0, 255.0) as u8;
+                    codes.push(z);
+                    count[z as usize] += weights::hat(z as f64);
+                }
+            }
+            let mut g = debevec1997::solve(&debevec1997::System {
+                codes: &codes,
+                log_t: &log_t,
+                lambda: params.smoothness,
+            })
+            .map_err(|e| match e {
+                Error::Numerical(m) => {
+                    Error::Numerical(format!("{m} (channel {c} of {nc}, {} samples)", idx.len()))
+                }
+                e => e,
+            })?;
+            make_monotone(&mut g);
+            smooth_monotone(&mut g, SMOOTH_RADIUS);
+            Ok((g, count))
+        })
+        .collect();
     let mut curves = Vec::with_capacity(nc);
     let mut counts = Vec::with_capacity(nc);
-    let flat = sampling::flatness(&frames[reference]);
-    for c in 0..nc {
-        let idx = sampling::select(
-            frames,
-            valid,
-            reference,
-            &flat,
-            c,
-            params.samples,
-            params.seed,
-        );
-        let mut codes = Vec::with_capacity(idx.len() * n);
-        let mut count = [0.0f64; 256];
-        for &p in &idx {
-            for f in frames {
-                let z = f.channels[c].data()[p].round().clamp(0.0, 255.0) as u8;
-                codes.push(z);
-                count[z as usize] += weights::hat(z as f64);
-            }
-        }
-        let mut g = debevec1997::solve(&debevec1997::System {
-            codes: &codes,
-            log_t: &log_t,
-            lambda: params.smoothness,
-        })
-        .map_err(|e| match e {
-            Error::Numerical(m) => {
-                Error::Numerical(format!("{m} (channel {c} of {nc}, {} samples)", idx.len()))
-            }
-            e => e,
-        })?;
-        make_monotone(&mut g);
-        smooth_monotone(&mut g, SMOOTH_RADIUS);
+    for r in per_channel {
+        let (g, count) = r?;
         curves.push(g);
         counts.push(count);
     }

@@ -18,8 +18,10 @@ const BAND: usize = 16;
 /// Fraction of the pixels of a band (the flattest) that are candidates.
 const FLAT_FRACTION: f64 = 0.25;
 
-/// Blurs a plane with a separable Gaussian of sigma 1 px (radius 3), clamped borders.
+/// Blurs a plane with a separable Gaussian of sigma 1 px (radius 3), clamped borders. Rows
+/// in parallel; every output is the same sum in the same order whatever the thread count.
 fn blur1(p: &Plane<f32>) -> Plane<f32> {
+    use rayon::prelude::*;
     let k: Vec<f32> = {
         let raw: Vec<f32> = (-3i32..=3).map(|d| (-(d * d) as f32 / 2.0).exp()).collect();
         let s: f32 = raw.iter().sum();
@@ -27,48 +29,101 @@ fn blur1(p: &Plane<f32>) -> Plane<f32> {
     };
     let (w, h) = (p.width(), p.height());
     let mut tmp = Plane::<f32>::new(w, h);
-    for y in 0..h {
-        let src = p.row(y);
-        let dst = tmp.row_mut(y);
-        for (x, d) in dst.iter_mut().enumerate() {
-            let mut acc = 0.0;
-            for (j, kv) in k.iter().enumerate() {
-                let xx = (x as isize + j as isize - 3).clamp(0, w as isize - 1) as usize;
-                acc += kv * src[xx];
+    // per pixel the sum over the taps in order, from 0: the interior as whole-row passes
+    // (vectorisable), the three columns at each border with clamped indices
+    tmp.data_mut()
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, dst)| {
+            let src = p.row(y);
+            let edge = |x: usize| {
+                let mut acc = 0.0;
+                for (j, kv) in k.iter().enumerate() {
+                    let xx = (x as isize + j as isize - 3).clamp(0, w as isize - 1) as usize;
+                    acc += kv * src[xx];
+                }
+                acc
+            };
+            if w <= 6 {
+                for (x, d) in dst.iter_mut().enumerate() {
+                    *d = edge(x);
+                }
+                return;
             }
-            *d = acc;
-        }
-    }
+            let inner = &mut dst[3..w - 3];
+            inner.fill(0.0);
+            for (j, &kv) in k.iter().enumerate() {
+                for (d, &s) in inner.iter_mut().zip(&src[j..j + w - 6]) {
+                    *d += kv * s;
+                }
+            }
+            for x in (0..3).chain(w - 3..w) {
+                dst[x] = edge(x);
+            }
+        });
     let mut out = Plane::<f32>::new(w, h);
-    for y in 0..h {
-        for x in 0..w {
-            let mut acc = 0.0;
-            for (j, kv) in k.iter().enumerate() {
-                let yy = (y as isize + j as isize - 3).clamp(0, h as isize - 1) as usize;
-                acc += kv * tmp.get(x, yy);
+    out.data_mut()
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, dst)| {
+            dst.fill(0.0);
+            for (j, &kv) in k.iter().enumerate() {
+                let r = tmp.row((y as isize + j as isize - 3).clamp(0, h as isize - 1) as usize);
+                for (d, &s) in dst.iter_mut().zip(r) {
+                    *d += kv * s;
+                }
             }
-            out.set(x, y, acc);
-        }
-    }
+        });
     out
 }
 
 /// Squared gradient magnitude by central differences (one-sided at the borders).
 fn grad2(p: &Plane<f32>) -> Plane<f32> {
+    use rayon::prelude::*;
     let (w, h) = (p.width(), p.height());
-    Plane::from_fn(w, h, |x, y| {
-        let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
-        let (y0, y1) = (y.saturating_sub(1), (y + 1).min(h - 1));
-        let gx = (p.get(x1, y) - p.get(x0, y)) / (x1 - x0).max(1) as f32;
-        let gy = (p.get(x, y1) - p.get(x, y0)) / (y1 - y0).max(1) as f32;
-        gx * gx + gy * gy
-    })
+    let mut out = Plane::<f32>::new(w, h);
+    out.data_mut()
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, dst)| {
+            let (y0, y1) = (y.saturating_sub(1), (y + 1).min(h - 1));
+            let (r, ra, rb) = (p.row(y), p.row(y0), p.row(y1));
+            let dy = (y1 - y0).max(1) as f32;
+            for (x, d) in dst.iter_mut().enumerate() {
+                let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                let gx = (r[x1] - r[x0]) / (x1 - x0).max(1) as f32;
+                let gy = (rb[x] - ra[x]) / dy;
+                *d = gx * gx + gy * gy;
+            }
+        });
+    out
 }
 
 /// Squared gradient magnitude of the slightly blurred guide channel (green, or the only
 /// channel) of the reference frame: the flatness map shared by every channel's selection.
 pub fn flatness(reference: &Image) -> Plane<f32> {
-    grad2(&blur1(reference.guide_channel()))
+    flatness_of(reference.guide_channel())
+}
+
+/// [`flatness`] of the guide plane itself.
+pub fn flatness_of(guide: &Plane<f32>) -> Plane<f32> {
+    grad2(&blur1(guide))
+}
+
+/// `v.round()` (half away from zero), without the library call for the codes of `[0, 2^23)`
+/// (truncation, then the fraction, both exact there).
+#[inline]
+pub(crate) fn round_code(v: f32) -> f32 {
+    if (0.0..8_388_608.0).contains(&v) {
+        let t = v as u32 as f32;
+        if v - t >= 0.5 {
+            t + 1.0
+        } else {
+            t
+        }
+    } else {
+        v.round()
+    }
 }
 
 /// Picks up to `n` sample pixel indices (`y * width + x`) for channel `channel`: flat in the
@@ -87,7 +142,28 @@ pub fn select(
     seed: u64,
 ) -> Vec<usize> {
     let refp = &frames[reference].channels[channel];
-    let (w, h) = (refp.width(), refp.height());
+    select_with(
+        &|idx| refp.data()[idx],
+        &|idx| valid.iter().all(|v| v.data()[idx] != 0),
+        flat,
+        channel,
+        n,
+        seed,
+    )
+}
+
+/// [`select`] on a bracket read through `code(idx)` (the reference frame's value of `channel`
+/// at pixel index `idx`) and `valid(idx)` (the pixel is valid in every frame), of the size
+/// of `flat`: the same samples as [`select`] on frames and masks holding those values.
+pub(crate) fn select_with(
+    code: &impl Fn(usize) -> f32,
+    valid: &impl Fn(usize) -> bool,
+    flat: &Plane<f32>,
+    channel: usize,
+    n: usize,
+    seed: u64,
+) -> Vec<usize> {
+    let (w, h) = (flat.width(), flat.height());
     let g2 = flat;
     let stride = (((w * h) as f64 / 400_000.0).sqrt().floor() as usize).max(1);
     let nb = 256usize.div_ceil(BAND);
@@ -96,11 +172,11 @@ pub fn select(
     for y in (1..h.saturating_sub(1)).step_by(stride) {
         for x in (1..w.saturating_sub(1)).step_by(stride) {
             let idx = y * w + x;
-            let z = refp.data()[idx].round();
+            let z = round_code(code(idx));
             if !(1.0..=254.0).contains(&z) {
                 continue;
             }
-            if valid.iter().any(|v| v.data()[idx] == 0) {
+            if !valid(idx) {
                 continue;
             }
             bands[z as usize / BAND].push((g2.data()[idx], idx));
@@ -154,6 +230,40 @@ pub fn select(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn round_code_is_round() {
+        let mut v = vec![
+            0.0f32,
+            0.5,
+            1.5,
+            2.5,
+            254.5,
+            255.0,
+            -0.5,
+            -3.7,
+            1e9,
+            f32::NAN,
+        ];
+        for k in 0..=256 {
+            let b = k as f32 + 0.5;
+            v.extend([
+                b,
+                b.next_down(),
+                b.next_up(),
+                k as f32,
+                (k as f32).next_down(),
+            ]);
+        }
+        let mut s = 1u32;
+        for _ in 0..100_000 {
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            v.push((s >> 8) as f32 / (1u32 << 24) as f32 * 256.0);
+        }
+        for x in v {
+            assert_eq!(round_code(x).to_bits(), x.round().to_bits(), "{x}");
+        }
+    }
 
     #[test]
     fn samples_avoid_edges_invalid_pixels_and_clipping_and_are_deterministic() {
