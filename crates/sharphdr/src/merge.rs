@@ -164,6 +164,16 @@ pub fn merge_warped_with(
                     Some(m) => {
                         let mut outs: Vec<&mut [f32]> = zs.chunks_mut(w).collect();
                         match f.data() {
+                            CodeData::U8(v) if nc == 3 => {
+                                let mut it = outs.into_iter();
+                                let o = std::array::from_fn(|_| it.next().expect("3 rows"));
+                                rigid::warp_row_u8::<3>(w, h, m, y, v, o, vs)
+                            }
+                            CodeData::U8(v) if nc == 1 => {
+                                let mut it = outs.into_iter();
+                                let o = std::array::from_fn(|_| it.next().expect("1 row"));
+                                rigid::warp_row_u8::<1>(w, h, m, y, v, o, vs)
+                            }
                             CodeData::U8(v) => rigid::warp_row(
                                 w,
                                 h,
@@ -202,13 +212,27 @@ struct Tables {
     xs: Vec<[f32; LUT]>,
     /// Per frame and channel: the weight without the high taper, including t^2 (or t),
     /// normalised so that the largest is 1 (f32 range safety).
+    #[cfg_attr(not(test), allow(dead_code))] // the packed tables' reference (tests)
     wl: Vec<Vec<[f32; LUT]>>,
     /// Per frame and channel: weight x exposure / t (the numerator in one lookup).
+    #[cfg_attr(not(test), allow(dead_code))] // the packed tables' reference (tests)
     wxl: Vec<Vec<[f32; LUT]>>,
     /// The common high-end taper.
+    #[cfg_attr(not(test), allow(dead_code))] // the packed tables' reference (tests)
     hi: [f32; LUT],
     /// Per frame: 1 / t.
     inv_t: Vec<f32>,
+    /// Per frame and channel, per code `z`: `(wl[z], wl[z+1] - wl[z], wxl[z], wxl[z+1] -
+    /// wxl[z])` (differences 0 at code 255): [`lookup2`] in one load ([`lookup_packed`]).
+    packed: Vec<Vec<[[f32; 4]; LUT]>>,
+    /// `(hi[z], hi[z+1] - hi[z])`, the same for the high taper.
+    hi_packed: [[f32; 2]; LUT],
+}
+
+/// `(t[z], t[z+1] - t[z])` per code, the difference 0 at the last code.
+fn pair(t: &[f32; LUT], z: usize) -> [f32; 2] {
+    let d = if z + 1 < LUT { t[z + 1] - t[z] } else { 0.0 };
+    [t[z], d]
 }
 
 impl Tables {
@@ -288,12 +312,32 @@ impl Tables {
                     .collect()
             })
             .collect();
+        let packed = (0..n)
+            .map(|i| {
+                (0..nc)
+                    .map(|c| {
+                        let mut t = [[0.0f32; 4]; LUT];
+                        for (z, e) in t.iter_mut().enumerate() {
+                            let (a, b) = (pair(&wl[i][c], z), pair(&wxl[i][c], z));
+                            *e = [a[0], a[1], b[0], b[1]];
+                        }
+                        t
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut hi_packed = [[0.0f32; 2]; LUT];
+        for (z, e) in hi_packed.iter_mut().enumerate() {
+            *e = pair(&hi, z);
+        }
         Ok(Tables {
             xs,
             wl,
             wxl,
             hi,
             inv_t,
+            packed,
+            hi_packed,
         })
     }
 }
@@ -366,23 +410,43 @@ fn merge_row(
     sc.last.fill(0);
     sc.any_unclipped.fill(false);
     for i in 0..n {
-        let vr = vrows[i];
+        let vr = &vrows[i][..w];
         let srow = &mut sc.s[i * w..(i + 1) * w];
         let rows = &zrows[i * nc..(i + 1) * nc];
-        for x in 0..w {
-            if vr[x] == 0 {
-                srow[x] = 0.0;
-                continue;
+        // the largest code over the channels (0 where invalid: never read)
+        if nc == 3 {
+            let (r0, r1, r2) = (&rows[0][..w], &rows[1][..w], &rows[2][..w]);
+            for ((((s, &a), &b), &c), &v) in srow.iter_mut().zip(r0).zip(r1).zip(r2).zip(vr) {
+                let m = 0.0f32.max(a).max(b).max(c);
+                *s = if v == 0 {
+                    0.0
+                } else {
+                    lookup_hi(&t.hi_packed, m)
+                };
             }
-            if sc.first[x] == u8::MAX {
-                sc.first[x] = i as u8;
+        } else {
+            for ((s, &a), &v) in srow.iter_mut().zip(&rows[0][..w]).zip(vr) {
+                let m = 0.0f32.max(a);
+                *s = if v == 0 {
+                    0.0
+                } else {
+                    lookup_hi(&t.hi_packed, m)
+                };
             }
-            sc.last[x] = i as u8;
-            let zmax = rows.iter().fold(0.0f32, |m, r| m.max(r[x]));
-            let v = lookup(&t.hi, zmax);
-            srow[x] = v;
-            if v > 0.0 {
-                sc.any_unclipped[x] = true;
+        }
+        for ((((s, &v), f), l), u) in srow
+            .iter()
+            .zip(vr)
+            .zip(sc.first.iter_mut())
+            .zip(sc.last.iter_mut())
+            .zip(sc.any_unclipped.iter_mut())
+        {
+            if v != 0 {
+                if *f == u8::MAX {
+                    *f = i as u8;
+                }
+                *l = i as u8;
+                *u |= *s > 0.0;
             }
         }
     }
@@ -394,40 +458,47 @@ fn merge_row(
         for i in 0..n {
             let zr = &zrows[i * nc + c][..w];
             let srow = &sc.s[i * w..(i + 1) * w];
-            let (wt_t, wx_t) = (&t.wl[i][c], &t.wxl[i][c]);
+            let tab = &t.packed[i][c];
             let (num, den) = (&mut sc.num[..w], &mut sc.den[..w]);
             if c == gc {
                 let (bw, bi) = (&mut sc.best_w[..w], &mut sc.best_i[..w]);
-                for x in 0..w {
-                    let s = srow[x];
+                for (((((&s, &z), num), den), bw), bi) in srow
+                    .iter()
+                    .zip(zr)
+                    .zip(num.iter_mut())
+                    .zip(den.iter_mut())
+                    .zip(bw.iter_mut())
+                    .zip(bi.iter_mut())
+                {
                     if s == 0.0 {
                         continue;
                     }
-                    let (lw, lx) = lookup2(wt_t, wx_t, zr[x]);
+                    let (lw, lx) = lookup_packed(tab, z);
                     let wt = lw * s;
-                    num[x] += lx * s;
-                    den[x] += wt;
-                    if wt > bw[x] {
-                        bw[x] = wt;
-                        bi[x] = i as u8;
+                    *num += lx * s;
+                    *den += wt;
+                    if wt > *bw {
+                        *bw = wt;
+                        *bi = i as u8;
                     }
                 }
             } else {
-                for x in 0..w {
-                    let s = srow[x];
+                for (((&s, &z), num), den) in
+                    srow.iter().zip(zr).zip(num.iter_mut()).zip(den.iter_mut())
+                {
                     if s == 0.0 {
                         continue;
                     }
-                    let (lw, lx) = lookup2(wt_t, wx_t, zr[x]);
-                    num[x] += lx * s;
-                    den[x] += lw * s;
+                    let (lw, lx) = lookup_packed(tab, z);
+                    *num += lx * s;
+                    *den += lw * s;
                 }
             }
         }
-        let o = &mut orow[c];
-        for x in 0..w {
-            o[x] = if sc.den[x] > 0.0 {
-                sc.num[x] / sc.den[x]
+        let o = &mut orow[c][..w];
+        for (x, ((o, &nu), &de)) in o.iter_mut().zip(&sc.num[..w]).zip(&sc.den[..w]).enumerate() {
+            *o = if de > 0.0 {
+                nu / de
             } else {
                 let k = fallback(sc.first[x], sc.last[x], sc.any_unclipped[x], n);
                 lookup(&t.xs[c], zrows[k * nc + c][x]) * t.inv_t[k]
@@ -441,6 +512,29 @@ fn merge_row(
             sc.best_i[x]
         };
     }
+}
+
+/// [`lookup2`] of a frame's weight and numerator tables from their packed form: the same
+/// values, bit for bit (the entries are non-negative and finite, so a fraction of 0 adds
+/// `+0` to the entry, and the difference past code 255 is 0), without branches.
+#[inline(always)]
+fn lookup_packed(t: &[[f32; 4]; LUT], z: f32) -> (f32, f32) {
+    let z = z.clamp(0.0, 255.0);
+    // truncation of a value in [0, 255]
+    let i = z as u8;
+    let f = z - i as f32;
+    let e = &t[i as usize];
+    (e[0] + e[1] * f, e[2] + e[3] * f)
+}
+
+/// [`lookup`] of the high taper from its packed form (as [`lookup_packed`]).
+#[inline(always)]
+fn lookup_hi(t: &[[f32; 2]; LUT], z: f32) -> f32 {
+    let z = z.clamp(0.0, 255.0);
+    let i = z as u8;
+    let f = z - i as f32;
+    let e = &t[i as usize];
+    e[0] + e[1] * f
 }
 
 /// Per-thread row buffers of the merge.
@@ -518,8 +612,8 @@ pub(crate) fn check_exposures(exposures: &[f64]) -> Result<()> {
 }
 
 /// [`lookup`] of two tables at one code: the index and fraction computed once, the same
-/// values as two calls.
-#[inline]
+/// values as two calls (the reference of [`lookup_packed`]).
+#[cfg(test)]
 fn lookup2(a: &[f32; LUT], b: &[f32; LUT], z: f32) -> (f32, f32) {
     let z = z.clamp(0.0, 255.0);
     let i = z as usize;
@@ -696,6 +790,37 @@ mod tests {
             }
             assert!(crate::response::recover_warped(&codes, &ts[..2], &exposures, 2, &p).is_err());
             assert!(crate::response::recover_warped(&codes, &ts, &exposures, 9, &p).is_err());
+        }
+    }
+
+    /// The packed lookups are the plain ones, bit for bit, over fractional and integer
+    /// codes, the ends and beyond.
+    #[test]
+    fn packed_lookups_match() {
+        let curve = gamma_curve(3);
+        let t = Tables::new(&curve, &[0.25, 1.0, 4.0], Weighting::Noise, 3).unwrap();
+        let mut zs = vec![-1.0f32, 0.0, 254.99998, 255.0, 255.5, 300.0];
+        let mut s = 7u32;
+        for k in 0..256 {
+            zs.push(k as f32);
+            zs.push(k as f32 + 0.5);
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            zs.push(k as f32 + (s >> 8) as f32 / (1u32 << 24) as f32);
+        }
+        for &z in &zs {
+            let h = lookup(&t.hi, z).to_bits();
+            assert_eq!(lookup_hi(&t.hi_packed, z).to_bits(), h, "{z}");
+            for i in 0..3 {
+                for c in 0..3 {
+                    let (a, b) = lookup2(&t.wl[i][c], &t.wxl[i][c], z);
+                    let (pa, pb) = lookup_packed(&t.packed[i][c], z);
+                    assert_eq!(
+                        (a.to_bits(), b.to_bits()),
+                        (pa.to_bits(), pb.to_bits()),
+                        "{z}"
+                    );
+                }
+            }
         }
     }
 

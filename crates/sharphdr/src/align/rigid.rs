@@ -160,6 +160,66 @@ pub(crate) fn warp_row<F: Fn(usize, usize) -> f32, O: AsMut<[f32]>>(
     }
 }
 
+/// [`warp_row`] (step 1) of 8-bit interleaved codes with `NC` channels: the same values and
+/// mask, bit for bit, faster. The four neighbours of a sample are two pairs of adjacent
+/// pixels (frames of at least 2 x 2: `x1 = x0 + 1`, `y1 = y0 + 1`), read as two slices;
+/// the interpolation has no branches: the codes are non-negative, so a fraction of 0 adds
+/// `+0` and leaves the value as the branches of [`warp_row`] do.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn warp_row_u8<const NC: usize>(
+    w: usize,
+    h: usize,
+    m: &[f64; 6],
+    y: usize,
+    v: &[u8],
+    mut outs: [&mut [f32]; NC],
+    mask: &mut [u8],
+) {
+    if w < 2 || h < 2 {
+        warp_row(w, h, m, y, 1, &|c, k| v[k * NC + c] as f32, &mut outs, mask);
+        return;
+    }
+    let n = mask.len();
+    for o in outs.iter_mut() {
+        assert!(o.len() >= n, "output row shorter than the mask");
+    }
+    const EPS: f64 = 1e-6;
+    let (wmax, hmax) = (w as f64 - 1.0, h as f64 - 1.0);
+    let yf = y as f64;
+    let (bx, by) = (m[1] * yf + m[2], m[4] * yf + m[5]);
+    for (j, mj) in mask.iter_mut().enumerate() {
+        let xf = j as f64;
+        let sx = m[0] * xf + bx;
+        let sy = m[3] * xf + by;
+        if !(sx >= -EPS && sy >= -EPS && sx <= wmax + EPS && sy <= hmax + EPS) {
+            *mj = 0;
+            for o in outs.iter_mut() {
+                o[j] = 0.0;
+            }
+            continue;
+        }
+        let sx = sx.clamp(0.0, wmax);
+        let sy = sy.clamp(0.0, hmax);
+        // truncation is floor for non-negative values
+        let x0 = (sx as usize).min(w - 2);
+        let y0 = (sy as usize).min(h - 2);
+        let fx = (sx - x0 as f64) as f32;
+        let fy = (sy - y0 as f64) as f32;
+        let i0 = (y0 * w + x0) * NC;
+        let top = &v[i0..i0 + 2 * NC];
+        let i1 = i0 + w * NC;
+        let bot = &v[i1..i1 + 2 * NC];
+        *mj = 1;
+        for (c, o) in outs.iter_mut().enumerate().take(NC) {
+            let (a, b) = (top[c] as f32, top[NC + c] as f32);
+            let (cc, e) = (bot[c] as f32, bot[NC + c] as f32);
+            let t = a + (b - a) * fx;
+            let u = cc + (e - cc) * fx;
+            o[j] = t + (u - t) * fy;
+        }
+    }
+}
+
 /// The bilinear sample of every channel at source position `(sx, sy)` into `outs[c][j]`, its
 /// validity into `mask[j]` (outside `[0, w-1] x [0, h-1]`, with a margin of 1e-6 px: value 0,
 /// mask 0): the kernel of every warp of this module.
@@ -367,6 +427,68 @@ mod tests {
                         assert_eq!(v.is_some(), ok);
                         if let Some(v) = v {
                             assert_eq!(v.to_bits(), img.channels[c].get(x, y).to_bits());
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The 8-bit row warp is the generic one, bit for bit (RGB and grey, shifts, rotations,
+    /// integer positions where the fractions are 0, tiny frames).
+    #[test]
+    fn u8_row_warp_matches_the_generic_one() {
+        for (w, h) in [(57usize, 43usize), (1, 5), (2, 2)] {
+            for nc in [1usize, 3] {
+                let v: Vec<u8> = (0..w * h * nc)
+                    .map(|i| ((i * 37 + i / 7) % 256) as u8)
+                    .collect();
+                for t in [
+                    Transform {
+                        dx: 2.5,
+                        dy: -4.25,
+                        theta_deg: 1.7,
+                    },
+                    Transform {
+                        dx: -3.0,
+                        dy: 2.0,
+                        theta_deg: 0.0,
+                    },
+                    Transform {
+                        dx: 0.5,
+                        dy: 0.0,
+                        theta_deg: -0.3,
+                    },
+                ] {
+                    let m = matrix(&t, w, h);
+                    for y in 0..h {
+                        let mut a = vec![vec![7.0f32; w]; nc];
+                        let mut b = vec![vec![9.0f32; w]; nc];
+                        let (mut ma, mut mb) = (vec![5u8; w], vec![6u8; w]);
+                        let mut ar: Vec<&mut [f32]> = a.iter_mut().map(|r| &mut r[..]).collect();
+                        warp_row(
+                            w,
+                            h,
+                            &m,
+                            y,
+                            1,
+                            &|c, k| v[k * nc + c] as f32,
+                            &mut ar,
+                            &mut ma,
+                        );
+                        let mut it = b.iter_mut().map(|r| &mut r[..]);
+                        if nc == 3 {
+                            let br = std::array::from_fn(|_| it.next().unwrap());
+                            warp_row_u8::<3>(w, h, &m, y, &v, br, &mut mb);
+                        } else {
+                            let br = std::array::from_fn(|_| it.next().unwrap());
+                            warp_row_u8::<1>(w, h, &m, y, &v, br, &mut mb);
+                        }
+                        assert_eq!(ma, mb);
+                        for (ra, rb) in a.iter().zip(&b) {
+                            let ba: Vec<u32> = ra.iter().map(|x| x.to_bits()).collect();
+                            let bb: Vec<u32> = rb.iter().map(|x| x.to_bits()).collect();
+                            assert_eq!(ba, bb, "{w}x{h} {nc} {t:?} row {y}");
                         }
                     }
                 }
