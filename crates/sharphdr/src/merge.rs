@@ -224,7 +224,8 @@ struct Tables {
     inv_t: Vec<f32>,
     /// Per frame and channel, per code `z`: `(wl[z], wl[z+1] - wl[z], wxl[z], wxl[z+1] -
     /// wxl[z])` (differences 0 at code 255): [`lookup2`] in one load ([`lookup_packed`]).
-    packed: Vec<Vec<[[f32; 4]; LUT]>>,
+    /// Index `i * nc + c` (frame i, channel c).
+    packed: Vec<[[f32; 4]; LUT]>,
     /// `(hi[z], hi[z+1] - hi[z])`, the same for the high taper.
     hi_packed: [[f32; 2]; LUT],
 }
@@ -312,18 +313,15 @@ impl Tables {
                     .collect()
             })
             .collect();
-        let packed = (0..n)
-            .map(|i| {
-                (0..nc)
-                    .map(|c| {
-                        let mut t = [[0.0f32; 4]; LUT];
-                        for (z, e) in t.iter_mut().enumerate() {
-                            let (a, b) = (pair(&wl[i][c], z), pair(&wxl[i][c], z));
-                            *e = [a[0], a[1], b[0], b[1]];
-                        }
-                        t
-                    })
-                    .collect()
+        let packed = (0..n * nc)
+            .map(|k| {
+                let (i, c) = (k / nc, k % nc);
+                let mut t = [[0.0f32; 4]; LUT];
+                for (z, e) in t.iter_mut().enumerate() {
+                    let (a, b) = (pair(&wl[i][c], z), pair(&wxl[i][c], z));
+                    *e = [a[0], a[1], b[0], b[1]];
+                }
+                t
             })
             .collect();
         let mut hi_packed = [[0.0f32; 2]; LUT];
@@ -405,6 +403,10 @@ fn merge_row(
     orow: &mut [&mut [f32]],
     trow: &mut [u8],
 ) {
+    if nc == 3 {
+        merge_row_rgb(n, w, zrows, vrows, t, orow, trow);
+        return;
+    }
     // per frame: the common high-end taper (0 where invalid)
     sc.first.fill(u8::MAX);
     sc.last.fill(0);
@@ -458,7 +460,7 @@ fn merge_row(
         for i in 0..n {
             let zr = &zrows[i * nc + c][..w];
             let srow = &sc.s[i * w..(i + 1) * w];
-            let tab = &t.packed[i][c];
+            let tab = &t.packed[i * nc + c];
             let (num, den) = (&mut sc.num[..w], &mut sc.den[..w]);
             if c == gc {
                 let (bw, bi) = (&mut sc.best_w[..w], &mut sc.best_i[..w]);
@@ -511,6 +513,71 @@ fn merge_row(
         } else {
             sc.best_i[x]
         };
+    }
+}
+
+/// [`merge_row`] of RGB frames, one pixel at a time with every frame and channel in
+/// registers: the same sums in the same order (per channel over the frames, shortest first),
+/// so the same values, bit for bit.
+#[allow(clippy::too_many_arguments)]
+fn merge_row_rgb(
+    n: usize,
+    w: usize,
+    zrows: &[&[f32]],
+    vrows: &[&[u8]],
+    t: &Tables,
+    orow: &mut [&mut [f32]],
+    trow: &mut [u8],
+) {
+    let zrows: Vec<&[f32]> = zrows.iter().map(|r| &r[..w]).collect();
+    let vrows: Vec<&[u8]> = vrows.iter().map(|r| &r[..w]).collect();
+    let tabs = &t.packed[..n * 3];
+    let [o0, o1, o2] = orow else {
+        unreachable!("three output channels")
+    };
+    let (o0, o1, o2, trow) = (&mut o0[..w], &mut o1[..w], &mut o2[..w], &mut trow[..w]);
+    for x in 0..w {
+        let mut num = [0.0f32; 3];
+        let mut den = [0.0f32; 3];
+        let (mut bw, mut bi) = (0.0f32, u8::MAX);
+        let (mut first, mut last, mut any_unclipped) = (u8::MAX, 0u8, false);
+        for i in 0..n {
+            if vrows[i][x] == 0 {
+                continue;
+            }
+            if first == u8::MAX {
+                first = i as u8;
+            }
+            last = i as u8;
+            let z = [zrows[3 * i][x], zrows[3 * i + 1][x], zrows[3 * i + 2][x]];
+            let s = lookup_hi(&t.hi_packed, 0.0f32.max(z[0]).max(z[1]).max(z[2]));
+            if s > 0.0 {
+                any_unclipped = true;
+            }
+            if s == 0.0 {
+                continue;
+            }
+            let tab = &tabs[3 * i..3 * i + 3];
+            for c in 0..3 {
+                let (lw, lx) = lookup_packed(&tab[c], z[c]);
+                let wt = lw * s;
+                num[c] += lx * s;
+                den[c] += wt;
+                if c == 1 && wt > bw {
+                    bw = wt;
+                    bi = i as u8;
+                }
+            }
+        }
+        let k = fallback(first, last, any_unclipped, n);
+        for (c, o) in [&mut o0[x], &mut o1[x], &mut o2[x]].into_iter().enumerate() {
+            *o = if den[c] > 0.0 {
+                num[c] / den[c]
+            } else {
+                lookup(&t.xs[c], zrows[k * 3 + c][x]) * t.inv_t[k]
+            };
+        }
+        trow[x] = if bi == u8::MAX { k as u8 } else { bi };
     }
 }
 
@@ -813,7 +880,7 @@ mod tests {
             for i in 0..3 {
                 for c in 0..3 {
                     let (a, b) = lookup2(&t.wl[i][c], &t.wxl[i][c], z);
-                    let (pa, pb) = lookup_packed(&t.packed[i][c], z);
+                    let (pa, pb) = lookup_packed(&t.packed[i * 3 + c], z);
                     assert_eq!(
                         (a.to_bits(), b.to_bits()),
                         (pa.to_bits(), pb.to_bits()),
