@@ -147,8 +147,7 @@ pub fn reconstruct_with(
                     if cancel.is_cancelled() {
                         Err(Error::Cancelled)
                     } else {
-                        let moving = bracket.frames()[i].codes.guide();
-                        prepared.estimate(&moving)
+                        prepared.estimate_codes(&bracket.frames()[i].codes)
                     }
                 })
                 .collect();

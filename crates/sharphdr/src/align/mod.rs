@@ -7,7 +7,7 @@ pub mod refine;
 pub mod rigid;
 
 use crate::error::{Error, Result};
-use crate::image::{Image, Plane};
+use crate::image::{Codes, Image, Plane};
 use rayon::prelude::*;
 
 pub use rigid::warp;
@@ -151,6 +151,62 @@ fn clip_fractions(p: &Plane<f32>) -> (f64, f64) {
     (lo as f64 / n, hi as f64 / n)
 }
 
+/// Level 1 of [`clean_pyramid`] and [`clip_fractions`] of a frame's guide channel, read from
+/// its compact codes in one pass (rows in parallel): the same values, bit for bit, as from
+/// the `f32` guide plane (the same cleaned codes, summed in the same order; integer counts).
+fn half_level_of_codes(codes: &Codes) -> (Plane<f32>, (f64, f64)) {
+    let (w, h) = (codes.width(), codes.height());
+    let g = codes.guide_index();
+    let (hw, hh) = (w / 2, h / 2);
+    let mut l1 = Plane::<f32>::new(hw, hh);
+    let count = |row: &[f32]| {
+        row.iter().fold((0u64, 0u64), |(lo, hi), &v| {
+            let v = clean(v);
+            (lo + (v <= 2.0) as u64, hi + (v >= 253.0) as u64)
+        })
+    };
+    // per output row: source rows 2y and 2y + 1 (and, for an odd height, the last row too
+    // with the last output row), counted for the fractions
+    let counts: Vec<(u64, u64)> = l1
+        .data_mut()
+        .par_chunks_mut(hw.max(1))
+        .enumerate()
+        .map(|(y, out)| {
+            let (mut a, mut b) = (vec![0.0f32; w], vec![0.0f32; w]);
+            codes.row_into(g, 2 * y, &mut a);
+            codes.row_into(g, 2 * y + 1, &mut b);
+            for (x, o) in out.iter_mut().enumerate().take(hw) {
+                *o = 0.25
+                    * (clean(a[2 * x])
+                        + clean(a[2 * x + 1])
+                        + clean(b[2 * x])
+                        + clean(b[2 * x + 1]));
+            }
+            let (ca, cb) = (count(&a), count(&b));
+            let mut c = (ca.0 + cb.0, ca.1 + cb.1);
+            if y + 1 == hh && h % 2 == 1 {
+                codes.row_into(g, h - 1, &mut a);
+                let cl = count(&a);
+                c = (c.0 + cl.0, c.1 + cl.1);
+            }
+            c
+        })
+        .collect();
+    let (mut lo, mut hi) = counts.iter().fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    if hh == 0 {
+        // no output row: count every source row here
+        let mut a = vec![0.0f32; w];
+        for y in 0..h {
+            codes.row_into(g, y, &mut a);
+            let c = count(&a);
+            lo += c.0;
+            hi += c.1;
+        }
+    }
+    let n = (w * h).max(1) as f64;
+    (l1, (lo as f64 / n, hi as f64 / n))
+}
+
 /// 1 where a code is usable by the refinement (not clipped), else 0.
 fn usable(p: &Plane<f32>) -> Plane<f32> {
     p.map(|v| {
@@ -241,23 +297,53 @@ impl Reference {
     /// The motion of `moving` (same size as the reference) against the reference; see
     /// [`estimate`].
     pub fn estimate(&self, moving: &Plane<f32>) -> Result<Transform> {
+        self.check_size(moving.width(), moving.height())?;
+        let mov_pyr = clean_pyramid(moving, self.levels, self.mtb_end);
+        self.estimate_from(mov_pyr, clip_fractions(moving))
+    }
+
+    /// [`Reference::estimate`] of a frame's compact codes (its guide channel): the same
+    /// result, bit for bit, without the frame's full-size `f32` guide plane where the bitmaps
+    /// stop above full resolution (the default, sub-pixel refinement): the half-resolution
+    /// level and the clipping fractions come from the codes in one pass.
+    pub fn estimate_codes(&self, moving: &Codes) -> Result<Transform> {
+        self.check_size(moving.width(), moving.height())?;
+        if self.mtb_end == 0 {
+            return self.estimate(&moving.guide());
+        }
+        let (l1, clip) = half_level_of_codes(moving);
+        let mut v: Vec<Plane<f32>> = Vec::with_capacity(self.levels + 1);
+        v.push(Plane::new(0, 0));
+        v.push(l1);
+        while v.len() <= self.levels {
+            let next = mtb::downsample(v.last().expect("non-empty"));
+            v.push(next);
+        }
+        for slot in v.iter_mut().take(self.mtb_end.min(self.levels + 1)) {
+            *slot = Plane::new(0, 0);
+        }
+        self.estimate_from(v, clip)
+    }
+
+    fn check_size(&self, mw: usize, mh: usize) -> Result<()> {
         let (w, h) = self.size;
-        if moving.width() != w || moving.height() != h {
+        if mw != w || mh != h {
             return Err(Error::Bracket(format!(
-                "cannot align a {}x{} frame to a {}x{} reference (expected equal sizes)",
-                moving.width(),
-                moving.height(),
-                w,
-                h
+                "cannot align a {mw}x{mh} frame to a {w}x{h} reference (expected equal sizes)"
             )));
         }
+        Ok(())
+    }
+
+    /// The search and refinement from the moving frame's pyramid (as [`clean_pyramid`]) and
+    /// clipping fractions.
+    fn estimate_from(&self, mov_pyr: Vec<Plane<f32>>, cm: (f64, f64)) -> Result<Transform> {
+        let (w, h) = self.size;
         let params = &self.params;
         let (levels, refine_end, refine_start) = (self.levels, self.refine_end, self.refine_start);
         let ref_pyr = &self.pyr;
-        let mov_pyr = clean_pyramid(moving, levels, self.mtb_end);
 
         // ---- bitmap search, coarse to fine ----
-        let cm = clip_fractions(moving);
         let quantile = mtb::pair_quantile_of(self.clip, cm);
         let mut t = Transform::default();
         for l in (self.mtb_end..=levels).rev() {
@@ -399,5 +485,55 @@ fn refine_sigma(l: usize, refine_end: usize) -> f64 {
         (REFINE_SIGMA_FULL / (1u64 << l) as f64).max(0.5)
     } else {
         REFINE_SIGMA_COARSE
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::CodeData;
+
+    /// The estimate from compact codes is the estimate from their guide plane, bit for bit
+    /// (8-bit RGB and 16-bit grey, odd sizes), the half level and clipping fractions too.
+    #[test]
+    fn estimate_codes_matches_estimate_of_the_guide() {
+        let (w, h) = (203, 151);
+        let scene = |x: f64, y: f64| {
+            let v = 128.0 + 90.0 * ((x * 0.11).sin() * (y * 0.07).cos()) + 60.0 * (x / 203.0);
+            v.clamp(0.0, 255.0)
+        };
+        let mk = |dx: f64, dy: f64, nc: usize, bits: u8| {
+            let mut v = Vec::new();
+            for y in 0..h {
+                for x in 0..w {
+                    let s = scene(x as f64 + dx, y as f64 + dy);
+                    for _ in 0..nc {
+                        v.push(s);
+                    }
+                }
+            }
+            let data = if bits == 8 {
+                CodeData::U8(v.iter().map(|&s| s.round() as u8).collect())
+            } else {
+                CodeData::U16(v.iter().map(|&s| (s * 257.0).round() as u16).collect())
+            };
+            Codes::new(w, h, nc, data)
+        };
+        for (nc, bits) in [(3, 8), (1, 16)] {
+            let r = mk(0.0, 0.0, nc, bits);
+            let m = mk(3.3, -2.1, nc, bits);
+            let (l1, clip) = half_level_of_codes(&m);
+            let pyr = clean_pyramid(&m.guide(), 1, 1);
+            assert_eq!(l1, pyr[1]);
+            assert_eq!(clip, clip_fractions(&m.guide()));
+            let p = AlignParams::default();
+            let prepared = Reference::new(&r.guide(), &p).unwrap();
+            let a = prepared.estimate(&m.guide()).unwrap();
+            let b = prepared.estimate_codes(&m).unwrap();
+            assert_eq!(
+                (a.dx.to_bits(), a.dy.to_bits(), a.theta_deg.to_bits()),
+                (b.dx.to_bits(), b.dy.to_bits(), b.theta_deg.to_bits())
+            );
+        }
     }
 }
