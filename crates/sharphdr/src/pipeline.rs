@@ -450,7 +450,7 @@ mod tests {
 
     /// The estimate against the measured peaks (release, 2 threads; scripts/bench_memory.sh,
     /// scripts/bench_vs_opencv.py, a deblur run): 7 x 24 MP 797 MiB aligning one frame at a
-    /// time and 848 MiB two at a time, 5 x 6 MP 302 MiB, 5 x 3 MP 133 MiB and 669 MiB with
+    /// time and 848 MiB two at a time, 5 x 6 MP 302 MiB, 5 x 3 MP 112 MiB and 669 MiB with
     /// deblurring. Never below the measurement (3 % slack for run-to-run variation of the
     /// allocator), at most 35 % above it (a budget check that refuses what would fit is a
     /// nuisance, not a failure).
@@ -459,12 +459,12 @@ mod tests {
         let mib = |b: u64| b as f64 / (1u64 << 20) as f64;
         // 5 x 3 MP without deblurring (compact frames, nothing warped in full) peaks well
         // below its phase estimate, whose fixed overhead (BASE_BYTES) is sized for the larger
-        // brackets: up to 55 % above the measurement there
+        // brackets: up to 80 % above the measurement there
         for (s, deblur, k, measured, over) in [
             (shape(6000, 4000, 7), false, 1, 797.0, 1.35),
             (shape(6000, 4000, 7), false, 2, 848.0, 1.35),
             (shape(3000, 2000, 5), false, 2, 302.0, 1.35),
-            (shape(2000, 1500, 5), false, 2, 133.0, 1.55),
+            (shape(2000, 1500, 5), false, 2, 112.0, 1.8),
             (shape(2000, 1500, 5), true, 2, 669.0, 1.35),
         ] {
             let est = mib(memory_need(&s, deblur, k));
