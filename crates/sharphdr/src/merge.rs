@@ -164,6 +164,16 @@ pub fn merge_warped_with(
                     Some(m) => {
                         let mut outs: Vec<&mut [f32]> = zs.chunks_mut(w).collect();
                         match f.data() {
+                            CodeData::U8(v) if nc == 3 => {
+                                let mut it = outs.into_iter();
+                                let o = std::array::from_fn(|_| it.next().expect("3 rows"));
+                                rigid::warp_row_u8::<3>(w, h, m, y, v, o, vs)
+                            }
+                            CodeData::U8(v) if nc == 1 => {
+                                let mut it = outs.into_iter();
+                                let o = std::array::from_fn(|_| it.next().expect("1 row"));
+                                rigid::warp_row_u8::<1>(w, h, m, y, v, o, vs)
+                            }
                             CodeData::U8(v) => rigid::warp_row(
                                 w,
                                 h,
@@ -202,13 +212,28 @@ struct Tables {
     xs: Vec<[f32; LUT]>,
     /// Per frame and channel: the weight without the high taper, including t^2 (or t),
     /// normalised so that the largest is 1 (f32 range safety).
+    #[cfg_attr(not(test), allow(dead_code))] // the packed tables' reference (tests)
     wl: Vec<Vec<[f32; LUT]>>,
     /// Per frame and channel: weight x exposure / t (the numerator in one lookup).
+    #[cfg_attr(not(test), allow(dead_code))] // the packed tables' reference (tests)
     wxl: Vec<Vec<[f32; LUT]>>,
     /// The common high-end taper.
+    #[cfg_attr(not(test), allow(dead_code))] // the packed tables' reference (tests)
     hi: [f32; LUT],
     /// Per frame: 1 / t.
     inv_t: Vec<f32>,
+    /// Per frame and channel, per code `z`: `(wl[z], wl[z+1] - wl[z], wxl[z], wxl[z+1] -
+    /// wxl[z])` (differences 0 at code 255): [`lookup2`] in one load ([`lookup_packed`]).
+    /// Index `i * nc + c` (frame i, channel c).
+    packed: Vec<[[f32; 4]; LUT]>,
+    /// `(hi[z], hi[z+1] - hi[z])`, the same for the high taper.
+    hi_packed: [[f32; 2]; LUT],
+}
+
+/// `(t[z], t[z+1] - t[z])` per code, the difference 0 at the last code.
+fn pair(t: &[f32; LUT], z: usize) -> [f32; 2] {
+    let d = if z + 1 < LUT { t[z + 1] - t[z] } else { 0.0 };
+    [t[z], d]
 }
 
 impl Tables {
@@ -288,12 +313,29 @@ impl Tables {
                     .collect()
             })
             .collect();
+        let packed = (0..n * nc)
+            .map(|k| {
+                let (i, c) = (k / nc, k % nc);
+                let mut t = [[0.0f32; 4]; LUT];
+                for (z, e) in t.iter_mut().enumerate() {
+                    let (a, b) = (pair(&wl[i][c], z), pair(&wxl[i][c], z));
+                    *e = [a[0], a[1], b[0], b[1]];
+                }
+                t
+            })
+            .collect();
+        let mut hi_packed = [[0.0f32; 2]; LUT];
+        for (z, e) in hi_packed.iter_mut().enumerate() {
+            *e = pair(&hi, z);
+        }
         Ok(Tables {
             xs,
             wl,
             wxl,
             hi,
             inv_t,
+            packed,
+            hi_packed,
         })
     }
 }
@@ -361,28 +403,52 @@ fn merge_row(
     orow: &mut [&mut [f32]],
     trow: &mut [u8],
 ) {
+    if nc == 3 {
+        merge_row_rgb(n, w, zrows, vrows, t, orow, trow);
+        return;
+    }
     // per frame: the common high-end taper (0 where invalid)
     sc.first.fill(u8::MAX);
     sc.last.fill(0);
     sc.any_unclipped.fill(false);
     for i in 0..n {
-        let vr = vrows[i];
+        let vr = &vrows[i][..w];
         let srow = &mut sc.s[i * w..(i + 1) * w];
         let rows = &zrows[i * nc..(i + 1) * nc];
-        for x in 0..w {
-            if vr[x] == 0 {
-                srow[x] = 0.0;
-                continue;
+        // the largest code over the channels (0 where invalid: never read)
+        if nc == 3 {
+            let (r0, r1, r2) = (&rows[0][..w], &rows[1][..w], &rows[2][..w]);
+            for ((((s, &a), &b), &c), &v) in srow.iter_mut().zip(r0).zip(r1).zip(r2).zip(vr) {
+                let m = 0.0f32.max(a).max(b).max(c);
+                *s = if v == 0 {
+                    0.0
+                } else {
+                    lookup_hi(&t.hi_packed, m)
+                };
             }
-            if sc.first[x] == u8::MAX {
-                sc.first[x] = i as u8;
+        } else {
+            for ((s, &a), &v) in srow.iter_mut().zip(&rows[0][..w]).zip(vr) {
+                let m = 0.0f32.max(a);
+                *s = if v == 0 {
+                    0.0
+                } else {
+                    lookup_hi(&t.hi_packed, m)
+                };
             }
-            sc.last[x] = i as u8;
-            let zmax = rows.iter().fold(0.0f32, |m, r| m.max(r[x]));
-            let v = lookup(&t.hi, zmax);
-            srow[x] = v;
-            if v > 0.0 {
-                sc.any_unclipped[x] = true;
+        }
+        for ((((s, &v), f), l), u) in srow
+            .iter()
+            .zip(vr)
+            .zip(sc.first.iter_mut())
+            .zip(sc.last.iter_mut())
+            .zip(sc.any_unclipped.iter_mut())
+        {
+            if v != 0 {
+                if *f == u8::MAX {
+                    *f = i as u8;
+                }
+                *l = i as u8;
+                *u |= *s > 0.0;
             }
         }
     }
@@ -394,40 +460,47 @@ fn merge_row(
         for i in 0..n {
             let zr = &zrows[i * nc + c][..w];
             let srow = &sc.s[i * w..(i + 1) * w];
-            let (wt_t, wx_t) = (&t.wl[i][c], &t.wxl[i][c]);
+            let tab = &t.packed[i * nc + c];
             let (num, den) = (&mut sc.num[..w], &mut sc.den[..w]);
             if c == gc {
                 let (bw, bi) = (&mut sc.best_w[..w], &mut sc.best_i[..w]);
-                for x in 0..w {
-                    let s = srow[x];
+                for (((((&s, &z), num), den), bw), bi) in srow
+                    .iter()
+                    .zip(zr)
+                    .zip(num.iter_mut())
+                    .zip(den.iter_mut())
+                    .zip(bw.iter_mut())
+                    .zip(bi.iter_mut())
+                {
                     if s == 0.0 {
                         continue;
                     }
-                    let (lw, lx) = lookup2(wt_t, wx_t, zr[x]);
+                    let (lw, lx) = lookup_packed(tab, z);
                     let wt = lw * s;
-                    num[x] += lx * s;
-                    den[x] += wt;
-                    if wt > bw[x] {
-                        bw[x] = wt;
-                        bi[x] = i as u8;
+                    *num += lx * s;
+                    *den += wt;
+                    if wt > *bw {
+                        *bw = wt;
+                        *bi = i as u8;
                     }
                 }
             } else {
-                for x in 0..w {
-                    let s = srow[x];
+                for (((&s, &z), num), den) in
+                    srow.iter().zip(zr).zip(num.iter_mut()).zip(den.iter_mut())
+                {
                     if s == 0.0 {
                         continue;
                     }
-                    let (lw, lx) = lookup2(wt_t, wx_t, zr[x]);
-                    num[x] += lx * s;
-                    den[x] += lw * s;
+                    let (lw, lx) = lookup_packed(tab, z);
+                    *num += lx * s;
+                    *den += lw * s;
                 }
             }
         }
-        let o = &mut orow[c];
-        for x in 0..w {
-            o[x] = if sc.den[x] > 0.0 {
-                sc.num[x] / sc.den[x]
+        let o = &mut orow[c][..w];
+        for (x, ((o, &nu), &de)) in o.iter_mut().zip(&sc.num[..w]).zip(&sc.den[..w]).enumerate() {
+            *o = if de > 0.0 {
+                nu / de
             } else {
                 let k = fallback(sc.first[x], sc.last[x], sc.any_unclipped[x], n);
                 lookup(&t.xs[c], zrows[k * nc + c][x]) * t.inv_t[k]
@@ -441,6 +514,94 @@ fn merge_row(
             sc.best_i[x]
         };
     }
+}
+
+/// [`merge_row`] of RGB frames, one pixel at a time with every frame and channel in
+/// registers: the same sums in the same order (per channel over the frames, shortest first),
+/// so the same values, bit for bit.
+#[allow(clippy::too_many_arguments)]
+fn merge_row_rgb(
+    n: usize,
+    w: usize,
+    zrows: &[&[f32]],
+    vrows: &[&[u8]],
+    t: &Tables,
+    orow: &mut [&mut [f32]],
+    trow: &mut [u8],
+) {
+    let zrows: Vec<&[f32]> = zrows.iter().map(|r| &r[..w]).collect();
+    let vrows: Vec<&[u8]> = vrows.iter().map(|r| &r[..w]).collect();
+    let tabs = &t.packed[..n * 3];
+    let [o0, o1, o2] = orow else {
+        unreachable!("three output channels")
+    };
+    let (o0, o1, o2, trow) = (&mut o0[..w], &mut o1[..w], &mut o2[..w], &mut trow[..w]);
+    for x in 0..w {
+        let mut num = [0.0f32; 3];
+        let mut den = [0.0f32; 3];
+        let (mut bw, mut bi) = (0.0f32, u8::MAX);
+        let (mut first, mut last, mut any_unclipped) = (u8::MAX, 0u8, false);
+        for i in 0..n {
+            if vrows[i][x] == 0 {
+                continue;
+            }
+            if first == u8::MAX {
+                first = i as u8;
+            }
+            last = i as u8;
+            let z = [zrows[3 * i][x], zrows[3 * i + 1][x], zrows[3 * i + 2][x]];
+            let s = lookup_hi(&t.hi_packed, 0.0f32.max(z[0]).max(z[1]).max(z[2]));
+            if s > 0.0 {
+                any_unclipped = true;
+            }
+            if s == 0.0 {
+                continue;
+            }
+            let tab = &tabs[3 * i..3 * i + 3];
+            for c in 0..3 {
+                let (lw, lx) = lookup_packed(&tab[c], z[c]);
+                let wt = lw * s;
+                num[c] += lx * s;
+                den[c] += wt;
+                if c == 1 && wt > bw {
+                    bw = wt;
+                    bi = i as u8;
+                }
+            }
+        }
+        let k = fallback(first, last, any_unclipped, n);
+        for (c, o) in [&mut o0[x], &mut o1[x], &mut o2[x]].into_iter().enumerate() {
+            *o = if den[c] > 0.0 {
+                num[c] / den[c]
+            } else {
+                lookup(&t.xs[c], zrows[k * 3 + c][x]) * t.inv_t[k]
+            };
+        }
+        trow[x] = if bi == u8::MAX { k as u8 } else { bi };
+    }
+}
+
+/// [`lookup2`] of a frame's weight and numerator tables from their packed form: the same
+/// values, bit for bit (the entries are non-negative and finite, so a fraction of 0 adds
+/// `+0` to the entry, and the difference past code 255 is 0), without branches.
+#[inline(always)]
+fn lookup_packed(t: &[[f32; 4]; LUT], z: f32) -> (f32, f32) {
+    let z = z.clamp(0.0, 255.0);
+    // truncation of a value in [0, 255]
+    let i = z as u8;
+    let f = z - i as f32;
+    let e = &t[i as usize];
+    (e[0] + e[1] * f, e[2] + e[3] * f)
+}
+
+/// [`lookup`] of the high taper from its packed form (as [`lookup_packed`]).
+#[inline(always)]
+fn lookup_hi(t: &[[f32; 2]; LUT], z: f32) -> f32 {
+    let z = z.clamp(0.0, 255.0);
+    let i = z as u8;
+    let f = z - i as f32;
+    let e = &t[i as usize];
+    e[0] + e[1] * f
 }
 
 /// Per-thread row buffers of the merge.
@@ -518,8 +679,8 @@ pub(crate) fn check_exposures(exposures: &[f64]) -> Result<()> {
 }
 
 /// [`lookup`] of two tables at one code: the index and fraction computed once, the same
-/// values as two calls.
-#[inline]
+/// values as two calls (the reference of [`lookup_packed`]).
+#[cfg(test)]
 fn lookup2(a: &[f32; LUT], b: &[f32; LUT], z: f32) -> (f32, f32) {
     let z = z.clamp(0.0, 255.0);
     let i = z as usize;
@@ -620,6 +781,112 @@ mod tests {
                     .unwrap();
                 let again = pool.install(|| merge_warped(&codes, &ts, &exposures, &curve).unwrap());
                 assert_eq!(bits_of(&again.radiance), bits_of(&fused.radiance));
+            }
+        }
+    }
+
+    /// The response recovered from compact frames and their motions is the one recovered
+    /// from the warped frames, bit for bit (8-bit RGB and 16-bit grey, the reference at the
+    /// identity), and does not depend on the thread count.
+    #[test]
+    fn recover_warped_is_recover_of_warped_frames_bit_for_bit() {
+        let (w, h) = (97, 71);
+        let ts = [
+            Transform {
+                dx: 3.25,
+                dy: -1.5,
+                theta_deg: 0.8,
+            },
+            Transform {
+                dx: -7.0,
+                dy: 2.0,
+                theta_deg: 0.0,
+            },
+            Transform::default(),
+            Transform {
+                dx: 0.4,
+                dy: 0.7,
+                theta_deg: -2.5,
+            },
+        ];
+        let exposures = [0.25, 0.5, 1.0, 2.0];
+        for (nc, bits) in [(3, 8), (1, 16)] {
+            let codes: Vec<Codes> = exposures
+                .iter()
+                .map(|&t| {
+                    let mut v = Vec::with_capacity(w * h * nc);
+                    for y in 0..h {
+                        for x in 0..w {
+                            for c in 0..nc {
+                                let e = (0.02 + (x as f64 / w as f64).powi(2) * 1.5)
+                                    * (1.0 + 0.3 * ((y / 9) % 3) as f64)
+                                    * (1.0 - 0.1 * c as f64)
+                                    * t;
+                                v.push((e.min(1.0).powf(1.0 / 2.2) * 65535.0).round());
+                            }
+                        }
+                    }
+                    let data = if bits == 8 {
+                        CodeData::U8(v.iter().map(|&s| (s / 257.0).round() as u8).collect())
+                    } else {
+                        CodeData::U16(v.iter().map(|&s| s as u16).collect())
+                    };
+                    Codes::new(w, h, nc, data)
+                })
+                .collect();
+            let (frames, valid): (Vec<Image>, Vec<Plane<u8>>) =
+                codes.iter().zip(&ts).map(|(c, t)| warp_codes(c, t)).unzip();
+            let p = crate::response::ResponseParams {
+                samples: 300,
+                ..Default::default()
+            };
+            let a = crate::response::recover(&frames, &valid, &exposures, 2, &p).unwrap();
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                let b = pool.install(|| {
+                    crate::response::recover_warped(&codes, &ts, &exposures, 2, &p).unwrap()
+                });
+                for (ga, gb) in a.g.iter().zip(&b.g) {
+                    let ba: Vec<u64> = ga.iter().map(|v| v.to_bits()).collect();
+                    let bb: Vec<u64> = gb.iter().map(|v| v.to_bits()).collect();
+                    assert_eq!(ba, bb, "{nc} {bits} {threads}");
+                }
+            }
+            assert!(crate::response::recover_warped(&codes, &ts[..2], &exposures, 2, &p).is_err());
+            assert!(crate::response::recover_warped(&codes, &ts, &exposures, 9, &p).is_err());
+        }
+    }
+
+    /// The packed lookups are the plain ones, bit for bit, over fractional and integer
+    /// codes, the ends and beyond.
+    #[test]
+    fn packed_lookups_match() {
+        let curve = gamma_curve(3);
+        let t = Tables::new(&curve, &[0.25, 1.0, 4.0], Weighting::Noise, 3).unwrap();
+        let mut zs = vec![-1.0f32, 0.0, 254.99998, 255.0, 255.5, 300.0];
+        let mut s = 7u32;
+        for k in 0..256 {
+            zs.push(k as f32);
+            zs.push(k as f32 + 0.5);
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            zs.push(k as f32 + (s >> 8) as f32 / (1u32 << 24) as f32);
+        }
+        for &z in &zs {
+            let h = lookup(&t.hi, z).to_bits();
+            assert_eq!(lookup_hi(&t.hi_packed, z).to_bits(), h, "{z}");
+            for i in 0..3 {
+                for c in 0..3 {
+                    let (a, b) = lookup2(&t.wl[i][c], &t.wxl[i][c], z);
+                    let (pa, pb) = lookup_packed(&t.packed[i * 3 + c], z);
+                    assert_eq!(
+                        (a.to_bits(), b.to_bits()),
+                        (pa.to_bits(), pb.to_bits()),
+                        "{z}"
+                    );
+                }
             }
         }
     }
