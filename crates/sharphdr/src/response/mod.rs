@@ -209,7 +209,7 @@ pub fn recover(
 /// [`recover`] on compact, unwarped frames and their motions against the reference (the
 /// identity for the reference): the same curve, bit for bit, as `recover` on the frames
 /// warped by [`rigid::warp_codes`], without warping them: only the pixels the sampler
-/// looks at are resampled (the warp's own kernel, [`rigid::warp_pixel`]), and validity is
+/// looks at are resampled (the warp's own kernel, `align::rigid::warp_pixel`), and validity is
 /// the warp's, computed from the motion.
 pub fn recover_warped(
     codes: &[Codes],
