@@ -115,29 +115,9 @@ pub fn merge_warped_with(
     curve: &ResponseCurve,
     weighting: Weighting,
 ) -> Result<MergeOutput> {
+    check_compact_inputs(codes, transforms, exposures)?;
     let n = codes.len();
-    if n == 0 {
-        return Err(Error::Bracket("no frames given".into()));
-    }
-    if transforms.len() != n || exposures.len() != n {
-        return Err(Error::InvalidParameter(format!(
-            "{n} frames but {} transforms and {} exposures; expected one of each per frame",
-            transforms.len(),
-            exposures.len()
-        )));
-    }
     let (w, h, nc) = (codes[0].width(), codes[0].height(), codes[0].n_channels());
-    for (i, f) in codes.iter().enumerate() {
-        if f.width() != w || f.height() != h || f.n_channels() != nc {
-            return Err(Error::Bracket(format!(
-                "frame {i} is {}x{} with {} channel(s); frame 0 is {w}x{h} with {nc}",
-                f.width(),
-                f.height(),
-                f.n_channels()
-            )));
-        }
-    }
-    check_exposures(exposures)?;
     let tables = Tables::new(curve, exposures, weighting, nc)?;
     let mats: Vec<Option<[f64; 6]>> = transforms
         .iter()
@@ -661,6 +641,39 @@ fn lookup(t: &[f32; LUT], z: f32) -> f32 {
     } else {
         t[i] + (t[i + 1] - t[i]) * f
     }
+}
+
+/// Checks the shapes shared by [`merge_warped`] and the response recovery on compact frames:
+/// at least one frame, one transform and one exposure per frame, one size and channel count,
+/// positive finite exposures.
+pub(crate) fn check_compact_inputs(
+    codes: &[Codes],
+    transforms: &[Transform],
+    exposures: &[f64],
+) -> Result<()> {
+    let n = codes.len();
+    if n == 0 {
+        return Err(Error::Bracket("no frames given".into()));
+    }
+    if transforms.len() != n || exposures.len() != n {
+        return Err(Error::InvalidParameter(format!(
+            "{n} frames but {} transforms and {} exposures; expected one of each per frame",
+            transforms.len(),
+            exposures.len()
+        )));
+    }
+    let (w, h, nc) = (codes[0].width(), codes[0].height(), codes[0].n_channels());
+    for (i, f) in codes.iter().enumerate() {
+        if f.width() != w || f.height() != h || f.n_channels() != nc {
+            return Err(Error::Bracket(format!(
+                "frame {i} is {}x{} with {} channel(s); frame 0 is {w}x{h} with {nc}",
+                f.width(),
+                f.height(),
+                f.n_channels()
+            )));
+        }
+    }
+    check_exposures(exposures)
 }
 
 /// Refuses relative exposures that are not positive and finite (shared by the merge and the

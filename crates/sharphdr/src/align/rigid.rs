@@ -306,33 +306,23 @@ pub(crate) fn inside_span(w: usize, h: usize, m: &[f64; 6], y: usize) -> (usize,
             break;
         }
         let (a, b) = (c(0), c(w - 1));
-        let span = match (a, b) {
-            (true, true) => (0, w),
-            (false, false) => (0, 0),
-            // true up to a point: the first false
-            (true, false) => {
-                let (mut l, mut r) = (0, w - 1); // c(l) true, c(r) false
-                while r - l > 1 {
-                    let mid = l + (r - l) / 2;
-                    if c(mid) {
-                        l = mid
-                    } else {
-                        r = mid
-                    }
+        let span = if a == b {
+            (0, if a { w } else { 0 })
+        } else {
+            // the condition changes once along the row: bisect for the first x where it
+            // differs from c(0); true before it is (0, r), false before it is (r, w)
+            let (mut l, mut r) = (0, w - 1);
+            while r - l > 1 {
+                let mid = l + (r - l) / 2;
+                if c(mid) == a {
+                    l = mid
+                } else {
+                    r = mid
                 }
-                (0, r)
             }
-            // false up to a point: the first true
-            (false, true) => {
-                let (mut l, mut r) = (0, w - 1); // c(l) false, c(r) true
-                while r - l > 1 {
-                    let mid = l + (r - l) / 2;
-                    if c(mid) {
-                        r = mid
-                    } else {
-                        l = mid
-                    }
-                }
+            if a {
+                (0, r)
+            } else {
                 (r, w)
             }
         };

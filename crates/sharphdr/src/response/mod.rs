@@ -218,29 +218,8 @@ pub fn recover_warped(
     reference: usize,
     params: &ResponseParams,
 ) -> Result<ResponseCurve> {
-    if codes.is_empty() {
-        return Err(Error::Bracket("no frames given".into()));
-    }
-    if transforms.len() != codes.len() || exposures.len() != codes.len() {
-        return Err(Error::InvalidParameter(format!(
-            "{} frames but {} transforms and {} exposures; expected one of each per frame",
-            codes.len(),
-            transforms.len(),
-            exposures.len()
-        )));
-    }
+    crate::merge::check_compact_inputs(codes, transforms, exposures)?;
     let (w, h, nc) = (codes[0].width(), codes[0].height(), codes[0].n_channels());
-    for (i, f) in codes.iter().enumerate() {
-        if f.width() != w || f.height() != h || f.n_channels() != nc {
-            return Err(Error::Bracket(format!(
-                "frame {i} is {}x{} with {} channel(s); frame 0 is {w}x{h} with {nc}",
-                f.width(),
-                f.height(),
-                f.n_channels()
-            )));
-        }
-    }
-    crate::merge::check_exposures(exposures)?;
     check_params(codes.len(), reference, params)?;
     let mats: Vec<Option<[f64; 6]>> = transforms
         .iter()
