@@ -12,16 +12,17 @@
 //! - Kernels are placed with their centre at pixel (0, 0), wrapping around ([`Fft2::kernel_spectrum`]),
 //!   so multiplying spectra is a circular convolution with no shift.
 //!
-//! The column transforms are complex FFTs of length `height`, computed from two real FFTs of
-//! the real and imaginary parts (only `realfft` is a dependency). Rows and columns run in
-//! parallel (rayon); every row and column is transformed independently, so the result does not
-//! depend on the number of threads.
+//! The rows are real FFTs (`realfft`); the half spectrum is transposed in cache-sized tiles so
+//! that the columns are contiguous, and the columns are complex FFTs (`rustfft`), several per
+//! call. Rows, tiles and columns run in parallel (rayon); every row and column is transformed
+//! independently, so the result does not depend on the number of threads.
 
 use crate::image::Plane;
 use rayon::prelude::*;
 use realfft::num_complex::Complex;
 use realfft::{ComplexToReal, RealFftPlanner, RealToComplex};
-use std::sync::Arc;
+use rustfft::{Fft, FftPlanner};
+use std::sync::{Arc, Mutex};
 
 /// `Complex<f32>`, the spectrum element.
 pub type C32 = Complex<f32>;
@@ -49,7 +50,11 @@ pub struct Fft2 {
     height: usize,
     row_fwd: Arc<dyn RealToComplex<f32>>,
     row_inv: Arc<dyn ComplexToReal<f32>>,
-    col_fwd: Arc<dyn RealToComplex<f32>>,
+    col_fwd: Arc<dyn Fft<f32>>,
+    col_inv: Arc<dyn Fft<f32>>,
+    /// Spare half-spectrum buffers for the transposes (a fresh 10 MB allocation per transform
+    /// costs page faults; its contents never matter, every value is overwritten).
+    spare: Mutex<Vec<Vec<C32>>>,
 }
 
 impl std::fmt::Debug for Fft2 {
@@ -58,17 +63,69 @@ impl std::fmt::Debug for Fft2 {
     }
 }
 
+/// Side of the square tiles of the transposes (complex values): 32 x 32 x 8 bytes = 8 KiB,
+/// so a source and a destination tile stay in L1.
+const TILE: usize = 32;
+
+/// Columns per parallel task of the column transforms.
+const COLS_PER_TASK: usize = 16;
+
+/// Tiled transpose: `dst[c * rows + r] = src[r * cols + c]` for a `rows x cols` row-major
+/// `src`. Parallel over bands of `TILE` destination rows (source columns); inside a band,
+/// 8 x 8 blocks go through registers (one bounds check per block row).
+fn transpose(src: &[C32], dst: &mut [C32], rows: usize, cols: usize) {
+    const B: usize = 8;
+    debug_assert_eq!(src.len(), rows * cols);
+    debug_assert_eq!(dst.len(), rows * cols);
+    dst.par_chunks_mut(TILE * rows)
+        .enumerate()
+        .for_each(|(band, out)| {
+            let c0 = band * TILE;
+            let nc = out.len() / rows;
+            let (rb, cb) = (rows / B * B, nc / B * B);
+            for r0 in (0..rb).step_by(B) {
+                for dc0 in (0..cb).step_by(B) {
+                    let mut blk = [[C32::new(0.0, 0.0); B]; B];
+                    for (k, b) in blk.iter_mut().enumerate() {
+                        let o = (r0 + k) * cols + c0 + dc0;
+                        b.copy_from_slice(&src[o..o + B]);
+                    }
+                    let mut t = [[C32::new(0.0, 0.0); B]; B];
+                    for (k, b) in blk.iter().enumerate() {
+                        for (j, &v) in b.iter().enumerate() {
+                            t[j][k] = v;
+                        }
+                    }
+                    for (j, tj) in t.iter().enumerate() {
+                        let o = (dc0 + j) * rows + r0;
+                        out[o..o + B].copy_from_slice(tj);
+                    }
+                }
+            }
+            // ragged edges
+            for r in 0..rows {
+                let from = if r < rb { cb } else { 0 };
+                for dc in from..nc {
+                    out[dc * rows + r] = src[r * cols + c0 + dc];
+                }
+            }
+        });
+}
+
 impl Fft2 {
     /// Plans for a `width x height` grid (both >= 1; use [`next_fast_len`] for speed).
     pub fn new(width: usize, height: usize) -> Self {
         assert!(width >= 1 && height >= 1, "Fft2 size must be positive");
         let mut planner = RealFftPlanner::<f32>::new();
+        let mut cplanner = FftPlanner::<f32>::new();
         Fft2 {
             width,
             height,
             row_fwd: planner.plan_fft_forward(width),
             row_inv: planner.plan_fft_inverse(width),
-            col_fwd: planner.plan_fft_forward(height),
+            col_fwd: cplanner.plan_fft_forward(height),
+            col_inv: cplanner.plan_fft_inverse(height),
+            spare: Mutex::new(Vec::new()),
         }
     }
     /// Grid width (pixels).
@@ -88,6 +145,18 @@ impl Fft2 {
         vec![C32::new(0.0, 0.0); self.spectrum_len()]
     }
 
+    fn take_buffer(&self) -> Vec<C32> {
+        let spare = self.spare.lock().ok().and_then(|mut v| v.pop());
+        spare.unwrap_or_else(|| self.new_spectrum())
+    }
+    fn give_buffer(&self, b: Vec<C32>) {
+        if let Ok(mut v) = self.spare.lock() {
+            if v.len() < 4 {
+                v.push(b);
+            }
+        }
+    }
+
     /// Forward transform of `input` (`width * height` values, row-major) into `out`
     /// (`spectrum_len()` values, column-major).
     pub fn forward(&self, input: &[f32], out: &mut [C32]) {
@@ -96,7 +165,7 @@ impl Fft2 {
         assert_eq!(input.len(), w * h, "Fft2::forward input length");
         assert_eq!(out.len(), h * wc, "Fft2::forward output length");
         // rows: real -> half spectrum, row-major temp
-        let mut temp = vec![C32::new(0.0, 0.0); h * wc];
+        let mut temp = self.take_buffer();
         temp.par_chunks_mut(wc).enumerate().for_each_init(
             || (vec![0.0f32; w], self.row_fwd.make_scratch_vec()),
             |(buf, scratch), (y, row)| {
@@ -106,13 +175,8 @@ impl Fft2 {
                     .expect("row fft sizes");
             },
         );
-        // transpose to column-major
-        out.par_chunks_mut(h).enumerate().for_each(|(kx, col)| {
-            for (ky, v) in col.iter_mut().enumerate() {
-                *v = temp[ky * wc + kx];
-            }
-        });
-        drop(temp);
+        transpose(&temp, out, h, wc);
+        self.give_buffer(temp);
         self.columns(out, false);
     }
 
@@ -124,74 +188,45 @@ impl Fft2 {
         assert_eq!(spec.len(), h * wc, "Fft2::inverse input length");
         assert_eq!(out.len(), w * h, "Fft2::inverse output length");
         self.columns(spec, true);
+        let mut temp = self.take_buffer();
+        transpose(spec, &mut temp, wc, h);
         let norm = 1.0 / (w as f32 * h as f32);
-        out.par_chunks_mut(w).enumerate().for_each_init(
-            || {
-                (
-                    vec![C32::new(0.0, 0.0); wc],
-                    self.row_inv.make_scratch_vec(),
-                )
-            },
-            |(buf, scratch), (y, row)| {
-                for (kx, b) in buf.iter_mut().enumerate() {
-                    *b = spec[kx * h + y];
-                }
-                // a Hermitian spectrum has real DC (and Nyquist) terms; drop rounding residue
-                buf[0].im = 0.0;
-                if w % 2 == 0 {
-                    buf[wc - 1].im = 0.0;
-                }
-                self.row_inv
-                    .process_with_scratch(buf, row, scratch)
-                    .expect("row ifft sizes");
-                for v in row.iter_mut() {
-                    *v *= norm;
-                }
-            },
-        );
+        out.par_chunks_mut(w)
+            .zip(temp.par_chunks_mut(wc))
+            .for_each_init(
+                || self.row_inv.make_scratch_vec(),
+                |scratch, (row, buf)| {
+                    // a Hermitian spectrum has real DC (and Nyquist) terms; drop rounding residue
+                    buf[0].im = 0.0;
+                    if w % 2 == 0 {
+                        buf[wc - 1].im = 0.0;
+                    }
+                    self.row_inv
+                        .process_with_scratch(buf, row, scratch)
+                        .expect("row ifft sizes");
+                    for v in row.iter_mut() {
+                        *v *= norm;
+                    }
+                },
+            );
+        self.give_buffer(temp);
     }
 
-    /// Complex FFT of every column (length `height`) in place; `inverse` computes the
-    /// unnormalised backward transform via `conj(FFT(conj(x)))`.
+    /// Complex FFT of every column (length `height`, contiguous in the column-major
+    /// spectrum) in place, forward or unnormalised backward.
     fn columns(&self, spec: &mut [C32], inverse: bool) {
         let h = self.height;
         if h == 1 {
             return;
         }
-        let hc = h / 2 + 1;
-        spec.par_chunks_mut(h).for_each_init(
-            || {
-                (
-                    vec![0.0f32; h],
-                    vec![0.0f32; h],
-                    vec![C32::new(0.0, 0.0); hc],
-                    vec![C32::new(0.0, 0.0); hc],
-                    self.col_fwd.make_scratch_vec(),
-                )
-            },
-            |(re, im, fa, fb, scratch), col| {
-                let s = if inverse { -1.0 } else { 1.0 };
-                for (k, v) in col.iter().enumerate() {
-                    re[k] = v.re;
-                    im[k] = s * v.im;
-                }
-                self.col_fwd
-                    .process_with_scratch(re, fa, scratch)
-                    .expect("col fft sizes");
-                self.col_fwd
-                    .process_with_scratch(im, fb, scratch)
-                    .expect("col fft sizes");
-                let i = C32::new(0.0, 1.0);
-                for (k, v) in col.iter_mut().enumerate() {
-                    let (a, b) = if k < hc {
-                        (fa[k], fb[k])
-                    } else {
-                        (fa[h - k].conj(), fb[h - k].conj())
-                    };
-                    let r = a + i * b;
-                    *v = if inverse { r.conj() } else { r };
-                }
-            },
+        let plan = if inverse {
+            &self.col_inv
+        } else {
+            &self.col_fwd
+        };
+        spec.par_chunks_mut(h * COLS_PER_TASK).for_each_init(
+            || vec![C32::new(0.0, 0.0); plan.get_inplace_scratch_len()],
+            |scratch, cols| plan.process_with_scratch(cols, scratch),
         );
     }
 
