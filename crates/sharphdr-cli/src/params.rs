@@ -66,7 +66,8 @@ impl Settings {
                 s.deblur.max_iterations = 2;
                 s.deblur.crop_size = 256;
                 s.deblur.latent_iterations = 15;
-                s.deblur.final_iterations = 20;
+                s.deblur.final_iterations = 10;
+                s.deblur.final_colour_iterations = 3;
                 s.deblur.kernel_iterations = 40;
                 s.response.samples = 500;
             }
@@ -75,7 +76,8 @@ impl Settings {
                 s.deblur.tolerance = 0.005;
                 s.deblur.crop_size = 512;
                 s.deblur.latent_iterations = 40;
-                s.deblur.final_iterations = 80;
+                s.deblur.final_iterations = 40;
+                s.deblur.final_colour_iterations = 10;
                 s.deblur.kernel_iterations = 200;
                 s.response.samples = 2000;
             }
@@ -285,7 +287,13 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
         "deblur.final_iterations",
         "CG iterations",
         "1..=500",
-        "of the final full-resolution solve",
+        "of the final full-resolution solve (green, or the only channel)",
+    ),
+    (
+        "deblur.final_colour_iterations",
+        "CG iterations",
+        "0..=500",
+        "of the final solve of red and blue, started from the green solution's ratio to its merge",
     ),
     (
         "deblur.kernel_iterations",

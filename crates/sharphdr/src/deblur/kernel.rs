@@ -132,6 +132,22 @@ impl Kernel {
         Kernel::from_taps(size, out)
     }
 
+    /// `Some((dx, dy))` when exactly one tap is non-zero, at offset `(dx, dy)` from the centre
+    /// (the kernel is a pure shift, the delta when `(0, 0)`).
+    pub fn single_tap(&self) -> Option<(isize, isize)> {
+        let mut found = None;
+        for (i, &v) in self.data.iter().enumerate() {
+            if v != 0.0 {
+                if found.is_some() {
+                    return None;
+                }
+                found = Some(i);
+            }
+        }
+        let r = (self.size / 2) as isize;
+        found.map(|i| ((i % self.size) as isize - r, (i / self.size) as isize - r))
+    }
+
     /// Root-mean-square difference of the taps against `other` (same size), the measure of
     /// kernel change between iterations.
     pub fn rms_difference(&self, other: &Kernel) -> f64 {

@@ -34,6 +34,10 @@ pub(crate) struct WeightedSystem<'a> {
     pub w: Vec<&'a [f32]>,
     /// Kernel spectra on the grid.
     pub k: Vec<&'a [C32]>,
+    /// Per frame: `Some(o)` when the kernel is one tap at offset `o` from the centre (a pure
+    /// shift, `(K e)(p) = e(p - o)`), computed in space instead of by FFTs; see
+    /// [`super::Kernel::single_tap`].
+    pub shift: Vec<Option<(isize, isize)>>,
     /// Gradient prior weight (dimensionless).
     pub lambda: f32,
     /// Per-pixel prior weights for the x and y gradients.
@@ -43,30 +47,111 @@ pub(crate) struct WeightedSystem<'a> {
     pub fill: &'a [f32],
 }
 
+/// Buffers of [`WeightedSystem::apply`], allocated once per solve.
+struct Work {
+    es: Vec<C32>,
+    acc: Vec<C32>,
+    spec: Vec<C32>,
+    tmp: Vec<f32>,
+    /// `sum_i W_i(p + o_i)` over the single-tap frames (`K^T W K` of a shift is the weight
+    /// moved back by the shift), `None` when there are none.
+    shift_weight: Option<Vec<f32>>,
+}
+
+/// Index of the grid pixel `p + (dx, dy)`, circular.
+#[inline]
+fn wrap(x: usize, y: usize, dx: isize, dy: isize, gw: usize, gh: usize) -> usize {
+    let tx = (x as isize + dx).rem_euclid(gw as isize) as usize;
+    let ty = (y as isize + dy).rem_euclid(gh as isize) as usize;
+    ty * gw + tx
+}
+
 impl WeightedSystem<'_> {
-    fn apply(&self, e: &[f32], out: &mut [f32]) {
+    fn work(&self) -> Work {
         let fft = self.fft;
         let (gw, gh) = (fft.width(), fft.height());
-        let mut es = fft.new_spectrum();
-        fft.forward(e, &mut es);
-        let mut acc = fft.new_spectrum();
-        let mut spec = fft.new_spectrum();
-        let mut tmp = vec![0.0f32; gw * gh];
+        let mut shift_weight: Option<Vec<f32>> = None;
+        for (i, s) in self.shift.iter().enumerate() {
+            if let Some((ox, oy)) = *s {
+                let sw = shift_weight.get_or_insert_with(|| vec![0.0; gw * gh]);
+                let w = self.w[i];
+                sw.par_chunks_mut(gw).enumerate().for_each(|(y, row)| {
+                    for (x, v) in row.iter_mut().enumerate() {
+                        *v += w[wrap(x, y, ox, oy, gw, gh)];
+                    }
+                });
+            }
+        }
+        Work {
+            es: fft.new_spectrum(),
+            acc: fft.new_spectrum(),
+            spec: fft.new_spectrum(),
+            tmp: vec![0.0; gw * gh],
+            shift_weight,
+        }
+    }
+
+    fn apply(&self, e: &[f32], out: &mut [f32], wk: &mut Work) {
+        let fft = self.fft;
+        let Work {
+            es,
+            acc,
+            spec,
+            tmp,
+            shift_weight,
+        } = wk;
+        let mut any = false;
         for i in 0..self.b.len() {
-            spec.copy_from_slice(&es);
-            multiply(&mut spec, self.k[i], false);
-            fft.inverse(&mut spec, &mut tmp);
+            if self.shift[i].is_some() {
+                continue;
+            }
+            if !any {
+                fft.forward(e, es);
+                acc.par_iter_mut().for_each(|a| *a = C32::new(0.0, 0.0));
+                any = true;
+            }
+            let k = self.k[i];
+            spec.par_iter_mut()
+                .zip(es.par_iter().zip(k.par_iter()))
+                .for_each(|(s, (&x, &k))| *s = x * k);
+            fft.inverse(spec, tmp);
             tmp.par_iter_mut()
                 .zip(self.w[i].par_iter())
                 .for_each(|(t, &w)| *t *= w);
-            fft.forward(&tmp, &mut spec);
-            multiply(&mut spec, self.k[i], true);
+            fft.forward(tmp, spec);
             acc.par_iter_mut()
-                .zip(spec.par_iter())
-                .for_each(|(a, s)| *a += s);
+                .zip(spec.par_iter().zip(k.par_iter()))
+                .for_each(|(a, (&s, &k))| *a += s * k.conj());
         }
-        fft.inverse(&mut acc, out);
+        if any {
+            fft.inverse(acc, out);
+        } else {
+            out.par_iter_mut().for_each(|o| *o = 0.0);
+        }
+        if let Some(sw) = shift_weight {
+            out.par_iter_mut()
+                .zip(sw.par_iter().zip(e.par_iter()))
+                .for_each(|(o, (&w, &v))| *o += w * v);
+        }
         self.add_prior(e, out);
+    }
+
+    /// `(K_i e)(p)` of every pixel into `out` (FFT, or the shift of a single-tap kernel).
+    fn blur(&self, i: usize, e: &[f32], es: &[C32], spec: &mut [C32], out: &mut [f32]) {
+        let (gw, gh) = (self.fft.width(), self.fft.height());
+        match self.shift[i] {
+            Some((ox, oy)) => out.par_chunks_mut(gw).enumerate().for_each(|(y, row)| {
+                for (x, v) in row.iter_mut().enumerate() {
+                    *v = e[wrap(x, y, -ox, -oy, gw, gh)];
+                }
+            }),
+            None => {
+                spec.par_iter_mut()
+                    .zip(es.par_iter().zip(self.k[i].par_iter()))
+                    .for_each(|(s, (&x, &k))| *s = x * k);
+                self.fft.inverse(spec, out);
+            }
+        }
     }
 
     /// `out += lambda D^T Omega D e + mu e` (circular forward differences).
@@ -98,18 +183,34 @@ impl WeightedSystem<'_> {
         let mut acc = fft.new_spectrum();
         let mut spec = fft.new_spectrum();
         let mut tmp = vec![0.0f32; gw * gh];
+        let mut out = vec![0.0f32; gw * gh];
+        let mut any = false;
         for i in 0..self.b.len() {
             tmp.par_iter_mut()
                 .zip(self.b[i].par_iter().zip(self.w[i].par_iter()))
                 .for_each(|(t, (&b, &w))| *t = if w > 0.0 { b * w } else { 0.0 });
+            if let Some((ox, oy)) = self.shift[i] {
+                // K^T t (p) = t(p + o)
+                let t = &tmp;
+                out.par_chunks_mut(gw).enumerate().for_each(|(y, row)| {
+                    for (x, v) in row.iter_mut().enumerate() {
+                        *v += t[wrap(x, y, ox, oy, gw, gh)];
+                    }
+                });
+                continue;
+            }
             fft.forward(&tmp, &mut spec);
-            multiply(&mut spec, self.k[i], true);
             acc.par_iter_mut()
-                .zip(spec.par_iter())
-                .for_each(|(a, s)| *a += s);
+                .zip(spec.par_iter().zip(self.k[i].par_iter()))
+                .for_each(|(a, (&s, &k))| *a += s * k.conj());
+            any = true;
         }
-        let mut out = vec![0.0f32; gw * gh];
-        fft.inverse(&mut acc, &mut out);
+        if any {
+            fft.inverse(&mut acc, &mut tmp);
+            out.par_iter_mut()
+                .zip(tmp.par_iter())
+                .for_each(|(o, &t)| *o += t);
+        }
         out.par_iter_mut()
             .zip(self.mu.par_iter().zip(self.fill.par_iter()))
             .for_each(|(o, (&m, &f))| *o += m * f);
@@ -156,7 +257,18 @@ impl WeightedSystem<'_> {
         // |K_i|^2 in space is K_i squared tap-wise: its spectrum is the autocorrelation of
         // K_i's spectrum, computed in space: square the kernel's circular image
         let mut kimg = vec![0.0f32; gw * gh];
+        let mut shifted = vec![0.0f32; gw * gh];
         for i in 0..self.b.len() {
+            if let Some((ox, oy)) = self.shift[i] {
+                // W corr K^2 of a single tap at o: W(p + o)
+                let w = self.w[i];
+                for y in 0..gh {
+                    for x in 0..gw {
+                        shifted[y * gw + x] += w[wrap(x, y, ox, oy, gw, gh)];
+                    }
+                }
+                continue;
+            }
             spec.copy_from_slice(self.k[i]);
             fft.inverse(&mut spec, &mut kimg);
             for v in kimg.iter_mut() {
@@ -178,7 +290,9 @@ impl WeightedSystem<'_> {
                 let i = y * gw + x;
                 let xl = y * gw + (x + gw - 1) % gw;
                 let yu = ((y + gh - 1) % gh) * gw + x;
-                d[i] = d[i].max(0.0) + self.lambda * (ox[i] + ox[xl] + oy[i] + oy[yu]) + self.mu[i];
+                d[i] = (d[i] + shifted[i]).max(0.0)
+                    + self.lambda * (ox[i] + ox[xl] + oy[i] + oy[yu])
+                    + self.mu[i];
                 d[i] = 1.0 / d[i].max(1e-12);
             }
         }
@@ -191,14 +305,14 @@ impl WeightedSystem<'_> {
         let fft = self.fft;
         let (gw, gh) = (fft.width(), fft.height());
         let mut es = fft.new_spectrum();
-        fft.forward(e, &mut es);
+        if self.shift.iter().any(|s| s.is_none()) {
+            fft.forward(e, &mut es);
+        }
         let mut spec = fft.new_spectrum();
         let mut tmp = vec![0.0f32; gw * gh];
         let mut total = 0.0;
         for i in 0..self.b.len() {
-            spec.copy_from_slice(&es);
-            multiply(&mut spec, self.k[i], false);
-            fft.inverse(&mut spec, &mut tmp);
+            self.blur(i, e, &es, &mut spec, &mut tmp);
             let parts: Vec<f64> = tmp
                 .par_chunks(CHUNK)
                 .zip(self.b[i].par_chunks(CHUNK).zip(self.w[i].par_chunks(CHUNK)))
@@ -233,11 +347,8 @@ pub(crate) fn solve_weighted(
 ) -> usize {
     let n = e.len();
     let fft = sys.fft;
-    let rhs = sys.rhs();
-    let mut ae = vec![0.0f32; n];
-    sys.apply(e, &mut ae);
-    let mut r: Vec<f32> = rhs.iter().zip(&ae).map(|(b, a)| b - a).collect();
-    drop(rhs);
+    // the preconditioner first: its temporaries are freed before the iteration's vectors
+    // exist (lower peak memory)
     use super::Preconditioner as P;
     let pre = match precondition {
         P::Fourier => Some(sys.preconditioner()),
@@ -247,6 +358,13 @@ pub(crate) fn solve_weighted(
         P::Diagonal => Some(sys.diagonal()),
         _ => None,
     };
+    let mut r = sys.rhs();
+    let mut wk = sys.work();
+    let mut ae = vec![0.0f32; n];
+    sys.apply(e, &mut ae, &mut wk);
+    r.par_iter_mut()
+        .zip(ae.par_iter())
+        .for_each(|(r, &a)| *r -= a);
     let apply_pre = |r: &[f32], z: &mut [f32]| match (&pre, &diag) {
         (_, Some(d)) => {
             z.par_iter_mut()
@@ -274,7 +392,7 @@ pub(crate) fn solve_weighted(
         if dot(&r, &r).sqrt() <= tol * r0 {
             break;
         }
-        sys.apply(&d, &mut ad);
+        sys.apply(&d, &mut ad, &mut wk);
         let dad = dot(&d, &ad);
         if dad <= 0.0 || !dad.is_finite() {
             break;
@@ -335,5 +453,77 @@ pub(crate) fn landweber_fourier(
                 *v = 0.0;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::deblur::Kernel;
+    use rand::{Rng, SeedableRng};
+
+    /// The single-tap (shift) path of every operator equals the FFT path on the same kernel.
+    #[test]
+    fn shift_path_matches_fft_path() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (gw, gh) = (40, 30);
+        let n = gw * gh;
+        let fft = Fft2::new(gw, gh);
+        let rand_vec = |rng: &mut rand_chacha::ChaCha8Rng, lo: f32| -> Vec<f32> {
+            (0..n).map(|_| rng.gen_range(lo..1.0)).collect()
+        };
+        let (b0, b1) = (rand_vec(&mut rng, 0.0), rand_vec(&mut rng, 0.0));
+        let (w0, w1) = (rand_vec(&mut rng, 0.0), rand_vec(&mut rng, 0.0));
+        let (ox, oy, mu, fill) = (
+            rand_vec(&mut rng, 0.1),
+            rand_vec(&mut rng, 0.1),
+            rand_vec(&mut rng, 0.0),
+            rand_vec(&mut rng, 0.0),
+        );
+        let e = rand_vec(&mut rng, 0.0);
+        // a shifted delta (off-centre tap, both signs) and a spread kernel
+        let mut taps = vec![0.0f32; 49];
+        taps[5 * 7 + 1] = 1.0; // offset (-2, 2)
+        let shifted = Kernel::from_taps(7, taps);
+        assert_eq!(shifted.single_tap(), Some((-2, 2)));
+        let spread = Kernel::from_taps(7, (0..49).map(|i| (i % 5) as f32).collect());
+        assert_eq!(spread.single_tap(), None);
+        let ks = [
+            fft.kernel_spectrum(shifted.data(), 7),
+            fft.kernel_spectrum(spread.data(), 7),
+        ];
+        let system = |shift: Vec<Option<(isize, isize)>>| WeightedSystem {
+            fft: &fft,
+            b: vec![&b0, &b1],
+            w: vec![&w0, &w1],
+            k: vec![&ks[0], &ks[1]],
+            shift,
+            lambda: 0.1,
+            omega: [&ox, &oy],
+            mu: &mu,
+            fill: &fill,
+        };
+        let (a, b) = (system(vec![None, None]), system(vec![Some((-2, 2)), None]));
+        let max_diff = |x: &[f32], y: &[f32]| {
+            x.iter()
+                .zip(y)
+                .map(|(p, q)| (p - q).abs())
+                .fold(0.0f32, f32::max)
+        };
+        let (mut oa, mut ob) = (vec![0.0; n], vec![0.0; n]);
+        a.apply(&e, &mut oa, &mut a.work());
+        b.apply(&e, &mut ob, &mut b.work());
+        // values are O(1); f32 FFT rounding ~1e-6, a wrong shift gives O(0.1) differences
+        assert!(max_diff(&oa, &ob) < 1e-4, "apply {}", max_diff(&oa, &ob));
+        assert!(max_diff(&a.rhs(), &b.rhs()) < 1e-4);
+        let (da, db) = (a.diagonal(), b.diagonal());
+        let rel = da
+            .iter()
+            .zip(&db)
+            .map(|(p, q)| ((p - q) / p).abs())
+            .fold(0.0f32, f32::max);
+        assert!(rel < 1e-3, "diagonal {rel}");
+        let (ea, eb) = (a.data_energy(&e), b.data_energy(&e));
+        assert!((ea - eb).abs() < 1e-4 * ea, "{ea} vs {eb}");
     }
 }

@@ -95,8 +95,17 @@ pub struct DeblurParams {
     pub loop_prior_weight: f64,
     /// Conjugate-gradient iterations of each latent solve on the crop, 1..=500. Default 25.
     pub latent_iterations: usize,
-    /// Conjugate-gradient iterations of the final full-resolution solve, 1..=500. Default 40.
+    /// Conjugate-gradient iterations of the final full-resolution solve, 1..=500. Default 20:
+    /// on the four dev evaluation brackets where deblurring is accepted (memorial and
+    /// MtTamWest, levin5 and camera3), 40 steps score within 0.05 dB PSNR-mu and 0.001 SSIM of
+    /// 20, and 10 steps lose 0.04-0.06 dB.
     pub final_iterations: usize,
+    /// Conjugate-gradient iterations of the final solve of the other channels (red and blue),
+    /// 0..=500, started from their merge times the green solution's ratio to the green merge
+    /// (channels share the blur, so that start is close). Default 5: on the four dev brackets
+    /// where deblurring is accepted it scores within -0.001 SSIM and +0.00 to +0.12 dB
+    /// PSNR-mu of 20 steps from the merge (0 steps, the ratio alone, loses up to 0.9 dB).
+    pub final_colour_iterations: usize,
     /// Conjugate-gradient iterations of each kernel solve, 1..=500. Default 100.
     pub kernel_iterations: usize,
     /// Tikhonov weight on kernel taps relative to the data energy per tap (dimensionless,
@@ -155,7 +164,8 @@ impl Default for DeblurParams {
             prior_weight: 1e-2,
             loop_prior_weight: 1e-5,
             latent_iterations: 25,
-            final_iterations: 40,
+            final_iterations: 20,
+            final_colour_iterations: 5,
             kernel_iterations: 100,
             kernel_regularisation: 1e-3,
             kernel_threshold: 0.05,
@@ -204,6 +214,12 @@ impl DeblurParams {
             if !(1..=500).contains(&v) {
                 return bad(format!("invalid {name} {v} (expected 1..=500)"));
             }
+        }
+        if self.final_colour_iterations > 500 {
+            return bad(format!(
+                "invalid final colour iterations {} (expected 0..=500)",
+                self.final_colour_iterations
+            ));
         }
         if !(self.tolerance.is_finite() && self.tolerance > 0.0) {
             return bad(format!(
@@ -945,6 +961,7 @@ fn default_method(
             b: active.iter().map(|&i| crop.obs.b[i].as_slice()).collect(),
             w: active.iter().map(|&i| crop.obs.w[i].as_slice()).collect(),
             k: kspec.iter().map(|v| v.as_slice()).collect(),
+            shift: active.iter().map(|&i| kernels[i].single_tap()).collect(),
             lambda: params.loop_prior_weight as f32,
             omega: [&omega[0], &omega[1]],
             mu: &mu,
@@ -1148,32 +1165,55 @@ fn solve_full(
         .iter()
         .map(|k| ffft.kernel_spectrum(k.data(), k.size()))
         .collect();
-    let mut channels = Vec::with_capacity(nc);
+    let mut channels: Vec<Option<Plane<f32>>> = vec![None; nc];
     let mut final_energy = 0.0;
     let mut final_change = 0.0;
-    for (c, &scale) in scales.iter().enumerate().take(nc) {
+    // green first: its solution's ratio to its merge starts the other channels
+    let order: Vec<usize> = std::iter::once(gc)
+        .chain((0..nc).filter(|&c| c != gc))
+        .collect();
+    for c in order {
+        let scale = scales[c];
         let (obs, _) = observations(input, tables, c, scale, &fwin, None);
         let (omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r);
         let fill =
             fwin.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y) / scales[c]);
         let mut e = fill.clone();
+        let mut iterations = params.final_iterations;
+        if let Some(g) = &channels[gc].as_ref().filter(|_| c != gc) {
+            // start from the merge times the green solution's ratio to the green merge
+            let mg = &input.initial.channels[gc];
+            for gy in 0..fwin.gh {
+                let y = fwin.y0 + gy as isize;
+                if y < 0 || y >= h as isize {
+                    continue;
+                }
+                for gx in 0..fwin.gw {
+                    let x = fwin.x0 + gx as isize;
+                    if x < 0 || x >= w as isize {
+                        continue;
+                    }
+                    let (x, y) = (x as usize, y as usize);
+                    let f = mg.get(x, y);
+                    if f > 1e-6 * scales[gc] {
+                        e[gy * fwin.gw + gx] *= (g.get(x, y) / f).clamp(0.25, 4.0);
+                    }
+                }
+            }
+            iterations = params.final_colour_iterations;
+        }
         let sys = latent::WeightedSystem {
             fft: &ffft,
             b: obs.b.iter().map(|v| v.as_slice()).collect(),
             w: obs.w.iter().map(|v| v.as_slice()).collect(),
             k: kspec.iter().map(|v| v.as_slice()).collect(),
+            shift: kernels.iter().map(Kernel::single_tap).collect(),
             lambda: params.prior_weight as f32,
             omega: [&omega[0], &omega[1]],
             mu: &mu,
             fill: &fill,
         };
-        latent::solve_weighted(
-            &sys,
-            &mut e,
-            params.final_iterations,
-            1e-4,
-            params.precondition,
-        );
+        latent::solve_weighted(&sys, &mut e, iterations, 1e-4, params.precondition);
         if c == gc {
             final_energy = sys.data_energy(&e) / (fwin.gw * fwin.gh) as f64;
             final_change = rel_change(&e, &fill);
@@ -1184,9 +1224,16 @@ fn solve_full(
             let gy = (y as isize - fwin.y0) as usize;
             (e[gy * fwin.gw + gx] * s).max(0.0)
         });
-        channels.push(clamp_to_merge(&plane, &input.initial.channels[c], r));
+        // the solve's grids are no longer needed (lower peak memory for the clamp)
+        drop(sys);
+        drop((obs, omega, mu, fill, e));
+        channels[c] = Some(clamp_to_merge(&plane, &input.initial.channels[c], r));
     }
-    (Image::from_planes(channels), final_energy, final_change)
+    (
+        Image::from_planes(channels.into_iter().flatten().collect()),
+        final_energy,
+        final_change,
+    )
 }
 
 // ---------------------------------------------------------------------------------------
