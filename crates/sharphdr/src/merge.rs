@@ -25,6 +25,9 @@ use crate::response::weights::{self, NoiseModel};
 use crate::response::ResponseCurve;
 use rayon::prelude::*;
 
+#[cfg(target_arch = "x86_64")]
+mod avx2;
+
 /// The merged radiance and, per pixel, the index of the frame it trusted most.
 #[derive(Clone, Debug)]
 pub struct MergeOutput {
@@ -123,6 +126,16 @@ pub fn merge_warped_with(
         .iter()
         .map(|t| (!rigid::is_identity(t)).then(|| rigid::matrix(t, w, h)))
         .collect();
+    let u8s: Vec<&[u8]> = codes
+        .iter()
+        .filter_map(|c| match c.data() {
+            CodeData::U8(v) => Some(&v[..]),
+            CodeData::U16(_) => None,
+        })
+        .collect();
+    if nc == 3 && u8s.len() == n && n <= FUSED_MAX_FRAMES && w >= 2 && h >= 2 {
+        return Ok(merge_fused_rgb8(w, h, &u8s, &mats, &tables));
+    }
     run_rows(
         n,
         nc,
@@ -184,6 +197,178 @@ pub fn merge_warped_with(
         },
         &tables,
     )
+}
+
+/// The most frames [`merge_fused_rgb8`] takes (its per-pixel state lives in fixed arrays).
+const FUSED_MAX_FRAMES: usize = 16;
+
+/// One frame of [`merge_fused_rgb8`] at one output row: its interleaved 8-bit RGB codes and,
+/// unless it is the identity, the row's warp ([`rigid::RowWarp`]); the output pixels
+/// `lo..hi` are the ones inside the frame (every pixel for the identity).
+struct FusedFrame<'a> {
+    v: &'a [u8],
+    warp: Option<rigid::RowWarp>,
+    lo: usize,
+    hi: usize,
+}
+
+/// [`merge_warped`] of 8-bit RGB frames (2 x 2 or larger, at most [`FUSED_MAX_FRAMES`]):
+/// each output pixel samples every frame itself ([`rigid::RowWarp::sample_rgb8`], the
+/// kernel of [`rigid::warp_row_u8`]) and merges the samples at once, in registers, with no
+/// row buffer in between. The validity of a frame along a row is the span
+/// [`rigid::inside_span`] finds (the same set as the per-pixel test). The same values, sums
+/// and order as [`merge_row_rgb`] on the warped rows, so the same bits.
+fn merge_fused_rgb8(
+    w: usize,
+    h: usize,
+    codes: &[&[u8]],
+    mats: &[Option<[f64; 6]>],
+    t: &Tables,
+) -> MergeOutput {
+    let n = codes.len();
+    let tabs = &t.packed[..n * 3];
+    par_rows(3, w, h, |y, orow, trow| {
+        let frames: Vec<FusedFrame> = codes
+            .iter()
+            .zip(mats)
+            .map(|(v, m)| match m {
+                None => FusedFrame {
+                    v: &v[y * w * 3..(y + 1) * w * 3],
+                    warp: None,
+                    lo: 0,
+                    hi: w,
+                },
+                Some(m) => {
+                    let (lo, hi) = rigid::inside_span(w, h, m, y);
+                    FusedFrame {
+                        v,
+                        warp: Some(rigid::RowWarp::new(w, h, m, y)),
+                        lo,
+                        hi,
+                    }
+                }
+            })
+            .collect();
+        fused_row_rgb8(w, &frames, tabs, t, orow, trow);
+    })
+}
+
+/// One output row of [`merge_fused_rgb8`]: the AVX2 kernel where the processor has it
+/// ([`avx2::row`], the same bits), else [`fused_pixel`] per pixel.
+#[inline(never)]
+fn fused_row_rgb8(
+    w: usize,
+    frames: &[FusedFrame],
+    tabs: &[[[f32; 4]; LUT]],
+    t: &Tables,
+    orow: &mut [&mut [f32]],
+    trow: &mut [u8],
+) {
+    let [o0, o1, o2] = orow else {
+        unreachable!("three output channels")
+    };
+    let (o0, o1, o2, trow) = (&mut o0[..w], &mut o1[..w], &mut o2[..w], &mut trow[..w]);
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if avx2::available() {
+        done = avx2::row_checked(w, frames, tabs, t, [o0, o1, o2], trow);
+    }
+    for x in done..w {
+        let (o, k) = fused_pixel(x, frames, tabs, t);
+        (o0[x], o1[x], o2[x], trow[x]) = (o[0], o[1], o[2], k);
+    }
+}
+
+/// One output pixel of [`merge_fused_rgb8`]: every frame sampled and merged in registers,
+/// the same sums in the same order as [`merge_row_rgb`]. Returns the RGB radiance and the
+/// trusted frame.
+#[inline(always)]
+fn fused_pixel(
+    x: usize,
+    frames: &[FusedFrame],
+    tabs: &[[[f32; 4]; LUT]],
+    t: &Tables,
+) -> ([f32; 3], u8) {
+    let n = frames.len();
+    let hi_t = &t.hi_packed;
+    let mut zs = [[0.0f32; 3]; FUSED_MAX_FRAMES];
+    let mut num = [0.0f32; 3];
+    let mut den = [0.0f32; 3];
+    let (mut bw, mut bi) = (0.0f32, u8::MAX);
+    let (mut first, mut last, mut any_unclipped) = (u8::MAX, 0u8, false);
+    for (i, (f, zi)) in frames.iter().zip(zs.iter_mut()).enumerate() {
+        if x < f.lo || x >= f.hi {
+            // outside: the warp's value 0 (read only by the no-frame fallback)
+            continue;
+        }
+        if first == u8::MAX {
+            first = i as u8;
+        }
+        last = i as u8;
+        let z = match &f.warp {
+            Some(rw) => rw.sample_rgb8(f.v, x),
+            None => {
+                let p = &f.v[3 * x..3 * x + 3];
+                [p[0] as f32, p[1] as f32, p[2] as f32]
+            }
+        };
+        *zi = z;
+        let s = lookup_hi(hi_t, 0.0f32.max(z[0]).max(z[1]).max(z[2]));
+        if s > 0.0 {
+            any_unclipped = true;
+        }
+        if s == 0.0 {
+            continue;
+        }
+        let tab = &tabs[3 * i..3 * i + 3];
+        for c in 0..3 {
+            let (lw, lx) = lookup_packed(&tab[c], z[c]);
+            let wt = lw * s;
+            num[c] += lx * s;
+            den[c] += wt;
+            if c == 1 && wt > bw {
+                bw = wt;
+                bi = i as u8;
+            }
+        }
+    }
+    let k = fallback(first, last, any_unclipped, n);
+    let o = std::array::from_fn(|c| {
+        if den[c] > 0.0 {
+            num[c] / den[c]
+        } else {
+            lookup(&t.xs[c], zs[k][c]) * t.inv_t[k]
+        }
+    });
+    (o, if bi == u8::MAX { k as u8 } else { bi })
+}
+
+/// The merge's output buffers (`nc` planes and the trusted-frame map), rows filled in
+/// parallel (rayon) by `row(y, channel rows, trusted row)`.
+fn par_rows<F>(nc: usize, w: usize, h: usize, row: F) -> MergeOutput
+where
+    F: Fn(usize, &mut [&mut [f32]], &mut [u8]) + Sync + Send,
+{
+    let mut out: Vec<Vec<f32>> = (0..nc).map(|_| vec![0.0f32; w * h]).collect();
+    let mut trusted = vec![0u8; w * h];
+    {
+        // rows of every output channel, zipped
+        type RowOut<'a> = (usize, Vec<&'a mut [f32]>, &'a mut [u8]);
+        let mut rows: Vec<RowOut> = Vec::with_capacity(h);
+        let mut chans: Vec<std::slice::ChunksMut<f32>> =
+            out.iter_mut().map(|c| c.chunks_mut(w)).collect();
+        for (y, tr) in trusted.chunks_mut(w).enumerate() {
+            let r: Vec<&mut [f32]> = chans.iter_mut().map(|it| it.next().unwrap()).collect();
+            rows.push((y, r, tr));
+        }
+        rows.into_par_iter()
+            .for_each(|(y, mut orow, trow)| row(y, &mut orow, trow));
+    }
+    let radiance = Image::from_planes(out.into_iter().map(|d| Plane::from_vec(w, h, d)).collect());
+    MergeOutput {
+        radiance,
+        trusted: Plane::from_vec(w, h, trusted),
+    }
 }
 
 /// The per-code tables of the merge, per frame and channel.

@@ -183,40 +183,101 @@ pub(crate) fn warp_row_u8<const NC: usize>(
     for o in outs.iter_mut() {
         assert!(o.len() >= n, "output row shorter than the mask");
     }
-    const EPS: f64 = 1e-6;
-    let (wmax, hmax) = (w as f64 - 1.0, h as f64 - 1.0);
-    let yf = y as f64;
-    let (bx, by) = (m[1] * yf + m[2], m[4] * yf + m[5]);
+    let rw = RowWarp::new(w, h, m, y);
     for (j, mj) in mask.iter_mut().enumerate() {
-        let xf = j as f64;
-        let sx = m[0] * xf + bx;
-        let sy = m[3] * xf + by;
-        if !(sx >= -EPS && sy >= -EPS && sx <= wmax + EPS && sy <= hmax + EPS) {
+        if !rw.inside(j) {
             *mj = 0;
             for o in outs.iter_mut() {
                 o[j] = 0.0;
             }
             continue;
         }
-        let sx = sx.clamp(0.0, wmax);
-        let sy = sy.clamp(0.0, hmax);
+        *mj = 1;
+        let z = rw.sample::<NC>(v, j);
+        for (o, z) in outs.iter_mut().zip(z) {
+            o[j] = z;
+        }
+    }
+}
+
+/// One output row of an 8-bit warp ([`warp_row_u8`]) of a `w` x `h` source (at least 2 x 2):
+/// the row's constants, and the sample at one output pixel.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct RowWarp {
+    pub(crate) m0: f64,
+    pub(crate) m3: f64,
+    pub(crate) bx: f64,
+    pub(crate) by: f64,
+    pub(crate) wmax: f64,
+    pub(crate) hmax: f64,
+    pub(crate) w: usize,
+    pub(crate) h: usize,
+}
+
+impl RowWarp {
+    /// Row `y` of the warp with matrix `m` ([`matrix`]); `w`, `h` at least 2.
+    #[inline]
+    pub(crate) fn new(w: usize, h: usize, m: &[f64; 6], y: usize) -> RowWarp {
+        debug_assert!(w >= 2 && h >= 2);
+        let yf = y as f64;
+        RowWarp {
+            m0: m[0],
+            m3: m[3],
+            bx: m[1] * yf + m[2],
+            by: m[4] * yf + m[5],
+            wmax: w as f64 - 1.0,
+            hmax: h as f64 - 1.0,
+            w,
+            h,
+        }
+    }
+
+    /// Whether output pixel `j` samples inside the frame (margin 1e-6 px; as [`inside`]).
+    #[inline(always)]
+    pub(crate) fn inside(&self, j: usize) -> bool {
+        const EPS: f64 = 1e-6;
+        let xf = j as f64;
+        let sx = self.m0 * xf + self.bx;
+        let sy = self.m3 * xf + self.by;
+        sx >= -EPS && sy >= -EPS && sx <= self.wmax + EPS && sy <= self.hmax + EPS
+    }
+
+    /// The bilinear sample of the `NC` interleaved channels of `v` at output pixel `j`, which
+    /// must be [`RowWarp::inside`]. The four neighbours are two pairs of adjacent pixels
+    /// (`x1 = x0 + 1`, `y1 = y0 + 1`), read as two slices; no branches: the codes are
+    /// non-negative, so a fraction of 0 adds `+0` and leaves the value as [`warp_row`]'s
+    /// branches do.
+    #[inline(always)]
+    pub(crate) fn sample<const NC: usize>(&self, v: &[u8], j: usize) -> [f32; NC] {
+        let xf = j as f64;
+        let sx = (self.m0 * xf + self.bx).clamp(0.0, self.wmax);
+        let sy = (self.m3 * xf + self.by).clamp(0.0, self.hmax);
         // truncation is floor for non-negative values
-        let x0 = (sx as usize).min(w - 2);
-        let y0 = (sy as usize).min(h - 2);
+        // (through i32: the same value for these non-negative, in-range positions, and a
+        // cheaper conversion than to usize)
+        let x0 = (sx as i32 as usize).min(self.w - 2);
+        let y0 = (sy as i32 as usize).min(self.h - 2);
         let fx = (sx - x0 as f64) as f32;
         let fy = (sy - y0 as f64) as f32;
-        let i0 = (y0 * w + x0) * NC;
+        let i0 = (y0 * self.w + x0) * NC;
         let top = &v[i0..i0 + 2 * NC];
-        let i1 = i0 + w * NC;
+        let i1 = i0 + self.w * NC;
         let bot = &v[i1..i1 + 2 * NC];
-        *mj = 1;
-        for (c, o) in outs.iter_mut().enumerate().take(NC) {
+        let mut out = [0.0f32; NC];
+        for (c, o) in out.iter_mut().enumerate() {
             let (a, b) = (top[c] as f32, top[NC + c] as f32);
             let (cc, e) = (bot[c] as f32, bot[NC + c] as f32);
             let t = a + (b - a) * fx;
             let u = cc + (e - cc) * fx;
-            o[j] = t + (u - t) * fy;
+            *o = t + (u - t) * fy;
         }
+        out
+    }
+
+    /// [`RowWarp::sample`] of RGB.
+    #[inline(always)]
+    pub(crate) fn sample_rgb8(&self, v: &[u8], j: usize) -> [f32; 3] {
+        self.sample::<3>(v, j)
     }
 }
 
