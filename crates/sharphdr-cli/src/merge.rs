@@ -49,6 +49,16 @@ pub struct Args {
     /// Write 32-bit float EXR instead of half.
     #[arg(long)]
     pub float: bool,
+    /// EXR compression (all lossless): `none` (the default: fastest; 18 MB for 2000x1500
+    /// half RGB), `rle` (about 2x the write time, a sixth smaller on a merged hand-held
+    /// bracket), `zip` or `piz` (smaller, about 10x the write time).
+    #[arg(
+        long = "exr-compression",
+        value_enum,
+        default_value = "none",
+        value_name = "METHOD"
+    )]
+    pub exr_compression: ExrCompressionArg,
     /// Keep the classic (non-deblurred) result (the default at present; overrides --method).
     #[arg(long = "no-deblur")]
     pub no_deblur: bool,
@@ -85,6 +95,26 @@ pub struct Args {
     /// their header, before decoding (decompression bombs). Default 200000000 (200 MP).
     #[arg(long = "max-pixels", default_value_t = sharphdr::io::MAX_PIXELS, value_name = "N")]
     pub max_pixels: usize,
+}
+
+/// `--exr-compression`.
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ExrCompressionArg {
+    None,
+    Rle,
+    Zip,
+    Piz,
+}
+
+impl From<ExrCompressionArg> for io::ExrCompression {
+    fn from(a: ExrCompressionArg) -> Self {
+        match a {
+            ExrCompressionArg::None => io::ExrCompression::None,
+            ExrCompressionArg::Rle => io::ExrCompression::Rle,
+            ExrCompressionArg::Zip => io::ExrCompression::Zip,
+            ExrCompressionArg::Piz => io::ExrCompression::Piz,
+        }
+    }
 }
 
 /// `--method`.
@@ -340,6 +370,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         &rec.radiance,
         &io::WriteOptions {
             float32: a.float,
+            compression: a.exr_compression.into(),
             attributes,
             ..Default::default()
         },

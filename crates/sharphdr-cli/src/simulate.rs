@@ -243,6 +243,8 @@ fn render(args: Args) -> Result<(), Failure> {
         &sim.gt,
         &io::WriteOptions {
             float32: true,
+            // the ground truth is written once and kept: the smaller file
+            compression: io::ExrCompression::Rle,
             ..Default::default()
         },
     )?;

@@ -56,7 +56,7 @@ pub struct WriteOptions {
     /// given order, into one text-vector attribute [`METADATA_ATTRIBUTE`] (so that the header's
     /// bytes do not depend on hash-map order). Ignored by .hdr and .pfm.
     pub attributes: Vec<(String, String)>,
-    /// EXR compression (lossless); default [`ExrCompression::Rle`].
+    /// EXR compression (lossless); default [`ExrCompression::None`].
     pub compression: ExrCompression,
 }
 
@@ -64,15 +64,17 @@ pub struct WriteOptions {
 ///
 /// Measured writing a 2000x1500 RGB half image (the `big` case's ground truth) on the shared
 /// 2-core machine: none 55 ms / 18.0 MB, RLE 124 ms / 16.9 MB, ZIP (16 lines) 1160-1760 ms /
-/// 13.5 MB, PIZ 710-1580 ms / 15.0 MB (the `exr` crate deflates at level 4). ZIP and PIZ cost
-/// more than the whole merge, so the default is RLE: cheap, and it still shrinks the flat
-/// (clipped, black, masked) regions of merged results (a frame-derived image: 18.0 -> 8.7 MB).
+/// 13.5 MB, PIZ 710-1580 ms / 15.0 MB (the `exr` crate deflates at level 4); the big case's
+/// merged result, same run: none 45 ms / 18.0 MB, RLE 97 ms / 15.2 MB, ZIP 456 ms / 11.5 MB.
+/// RLE costs twice the write for a sixth of the size on a merged hand-held bracket (its noise
+/// leaves few runs), so the default is no compression; RLE, ZIP and PIZ stay on offer
+/// (`merge --exr-compression`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum ExrCompression {
-    /// No compression (fastest, largest).
-    None,
-    /// Run-length encoding (the default).
+    /// No compression (the default: fastest, largest).
     #[default]
+    None,
+    /// Run-length encoding.
     Rle,
     /// Deflate over blocks of 16 scan lines (small files, slow to write).
     Zip,
