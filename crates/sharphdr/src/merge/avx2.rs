@@ -354,16 +354,20 @@ fn lookup4(tab: *const f32, z: __m256, zero: __m256, c255: __m256) -> (__m256, _
     let z = _mm256_min_ps(c255, _mm256_max_ps(zero, z));
     let i = _mm256_cvttps_epi32(z);
     let fr = _mm256_sub_ps(z, _mm256_cvtepi32_ps(i));
-    let k = _mm256_slli_epi32::<2>(i);
-    // SAFETY: 0 <= i <= 255 (clamped), tab holds LUT entries of 4
-    let (e0, e1, e2, e3) = unsafe {
-        (
-            _mm256_i32gather_ps::<4>(tab, k),
-            _mm256_i32gather_ps::<4>(tab.add(1), k),
-            _mm256_i32gather_ps::<4>(tab.add(2), k),
-            _mm256_i32gather_ps::<4>(tab.add(3), k),
-        )
-    };
+    // eight 16-byte entries loaded whole and transposed (cheaper than four gathers)
+    let mut ix = [0i32; 8];
+    // SAFETY: ix is 8 i32
+    unsafe { _mm256_storeu_si256(ix.as_mut_ptr() as *mut __m256i, i) };
+    // SAFETY: 0 <= ix[j] <= 255 (clamped codes), tab holds LUT entries of 4 f32
+    let r = |j: usize| unsafe { _mm_loadu_ps(tab.add(ix[j] as usize * 4)) };
+    let (v0, v1) = (_mm256_set_m128(r(4), r(0)), _mm256_set_m128(r(5), r(1)));
+    let (v2, v3) = (_mm256_set_m128(r(6), r(2)), _mm256_set_m128(r(7), r(3)));
+    let (t0, t1) = (_mm256_unpacklo_ps(v0, v1), _mm256_unpackhi_ps(v0, v1));
+    let (t2, t3) = (_mm256_unpacklo_ps(v2, v3), _mm256_unpackhi_ps(v2, v3));
+    let e0 = _mm256_shuffle_ps::<0b01_00_01_00>(t0, t2);
+    let e1 = _mm256_shuffle_ps::<0b11_10_11_10>(t0, t2);
+    let e2 = _mm256_shuffle_ps::<0b01_00_01_00>(t1, t3);
+    let e3 = _mm256_shuffle_ps::<0b11_10_11_10>(t1, t3);
     (
         _mm256_add_ps(e0, _mm256_mul_ps(e1, fr)),
         _mm256_add_ps(e2, _mm256_mul_ps(e3, fr)),
