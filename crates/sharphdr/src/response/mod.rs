@@ -254,10 +254,17 @@ pub fn recover_warped(
             })
             .collect()
     };
-    let valid = |idx: usize| {
-        let (lo, hi) = spans[idx / w];
-        (lo..hi).contains(&(idx % w))
+    // as a per-pixel mask (one byte a pixel, filled row by row from the spans): the sampler
+    // asks per candidate pixel, and a lookup is cheaper than the division into row and column
+    let inside: Vec<u8> = {
+        use rayon::prelude::*;
+        let mut m = vec![0u8; w * h];
+        m.par_chunks_mut(w.max(1))
+            .zip(&spans)
+            .for_each(|(row, &(lo, hi))| row[lo..hi.max(lo)].fill(1));
+        m
     };
+    let valid = |idx: usize| inside[idx] != 0;
     solve_curves(
         codes.len(),
         nc,

@@ -89,12 +89,30 @@ fn grad2(p: &Plane<f32>) -> Plane<f32> {
             let (y0, y1) = (y.saturating_sub(1), (y + 1).min(h - 1));
             let (r, ra, rb) = (p.row(y), p.row(y0), p.row(y1));
             let dy = (y1 - y0).max(1) as f32;
-            for (x, d) in dst.iter_mut().enumerate() {
+            let at = |x: usize| {
                 let (x0, x1) = (x.saturating_sub(1), (x + 1).min(w - 1));
                 let gx = (r[x1] - r[x0]) / (x1 - x0).max(1) as f32;
                 let gy = (rb[x] - ra[x]) / dy;
+                gx * gx + gy * gy
+            };
+            if w < 3 {
+                for (x, d) in dst.iter_mut().enumerate() {
+                    *d = at(x);
+                }
+                return;
+            }
+            // the interior (x0 = x - 1, x1 = x + 1: the same operations) as slices, vectorisable
+            let inner = dst[1..w - 1]
+                .iter_mut()
+                .zip(r[2..].iter().zip(&r[..w - 2]))
+                .zip(rb[1..w - 1].iter().zip(&ra[1..w - 1]));
+            for ((d, (&right, &left)), (&below, &above)) in inner {
+                let gx = (right - left) / 2.0;
+                let gy = (below - above) / dy;
                 *d = gx * gx + gy * gy;
             }
+            dst[0] = at(0);
+            dst[w - 1] = at(w - 1);
         });
     out
 }
