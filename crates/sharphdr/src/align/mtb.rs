@@ -79,14 +79,33 @@ pub fn median(p: &Plane<f32>) -> f32 {
 /// The `q`-quantile (`q` in `[0, 1]`) of the finite values of `p`, clipped ones included, on a
 /// 1024-bin histogram of `[0, 256)`; 127.5 when there is no finite value.
 pub fn percentile(p: &Plane<f32>, q: f64) -> f32 {
-    let mut hist = [0u64; 1024];
-    let mut n = 0u64;
-    for &v in p.data() {
+    // four interleaved histograms (no store-to-load chain on a repeated bin), non-finite
+    // values counted in a bin of their own (1024), no branches; the counts are exact, so
+    // their sums are the single histogram's
+    let mut sub = [[0u32; 1025]; 4];
+    let bin = |v: f32| -> usize {
         if v.is_finite() {
-            hist[((v.max(0.0) * 4.0) as usize).min(1023)] += 1;
-            n += 1;
+            // as `((v.max(0.0) * 4.0) as usize).min(1023)` (equal for every finite v)
+            (v.max(0.0) * 4.0).min(1023.0) as u32 as usize
+        } else {
+            1024
+        }
+    };
+    let data = p.data();
+    let mut quads = data.chunks_exact(4);
+    for q in &mut quads {
+        for (h, &v) in sub.iter_mut().zip(q) {
+            h[bin(v)] += 1;
         }
     }
+    for &v in quads.remainder() {
+        sub[0][bin(v)] += 1;
+    }
+    let mut hist = [0u64; 1024];
+    for (b, hv) in hist.iter_mut().enumerate() {
+        *hv = sub.iter().map(|h| h[b] as u64).sum();
+    }
+    let n: u64 = hist.iter().sum();
     if n == 0 {
         return 127.5;
     }
