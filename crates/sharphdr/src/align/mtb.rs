@@ -37,6 +37,15 @@ pub fn downsample(p: &Plane<f32>) -> Plane<f32> {
 pub fn rotate_nearest(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
     use rayon::prelude::*;
     let (w, h) = (p.width(), p.height());
+    assert!(
+        w < i32::MAX as usize && h < i32::MAX as usize,
+        "plane too large to rotate"
+    );
+    if theta_deg == 0.0 {
+        // the matrix is then the identity exactly (sin 0 = 0, cos 0 = 1, no offset), and
+        // every pixel samples itself: a copy
+        return p.clone();
+    }
     let m = super::rigid::matrix(
         &super::Transform {
             dx: 0.0,
@@ -57,7 +66,9 @@ pub fn rotate_nearest(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
                 let xf = x as f64;
                 let (fx, fy) = (m[0] * xf + bx, m[3] * xf + by);
                 *v = if fx >= 0.0 && fy >= 0.0 {
-                    let (ix, iy) = (fx as usize, fy as usize);
+                    // through i32 (a cheaper conversion): the same index below 2^31, and a
+                    // saturated one (at least w or h, so outside as before) above it
+                    let (ix, iy) = (fx as i32 as usize, fy as i32 as usize);
                     if ix < w && iy < h {
                         p.data()[iy * w + ix]
                     } else {

@@ -218,7 +218,11 @@ impl RowWarp {
     /// Row `y` of the warp with matrix `m` ([`matrix`]); `w`, `h` at least 2.
     #[inline]
     pub(crate) fn new(w: usize, h: usize, m: &[f64; 6], y: usize) -> RowWarp {
-        debug_assert!(w >= 2 && h >= 2);
+        // (sample converts positions through i32)
+        assert!(
+            w >= 2 && h >= 2 && w < i32::MAX as usize && h < i32::MAX as usize,
+            "frame of {w}x{h}: expected 2 to 2^31 - 2 pixels a side"
+        );
         let yf = y as f64;
         RowWarp {
             m0: m[0],
