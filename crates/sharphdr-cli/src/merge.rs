@@ -372,7 +372,6 @@ pub fn run(a: Args) -> Result<(), Failure> {
             float32: a.float,
             compression: a.exr_compression.into(),
             attributes,
-            ..Default::default()
         },
         &cancel,
     )?;
