@@ -37,6 +37,15 @@ pub fn downsample(p: &Plane<f32>) -> Plane<f32> {
 pub fn rotate_nearest(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
     use rayon::prelude::*;
     let (w, h) = (p.width(), p.height());
+    assert!(
+        w < i32::MAX as usize && h < i32::MAX as usize,
+        "plane too large to rotate"
+    );
+    if theta_deg == 0.0 {
+        // the matrix is then the identity exactly (sin 0 = 0, cos 0 = 1, no offset), and
+        // every pixel samples itself: a copy
+        return p.clone();
+    }
     let m = super::rigid::matrix(
         &super::Transform {
             dx: 0.0,
@@ -57,7 +66,9 @@ pub fn rotate_nearest(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
                 let xf = x as f64;
                 let (fx, fy) = (m[0] * xf + bx, m[3] * xf + by);
                 *v = if fx >= 0.0 && fy >= 0.0 {
-                    let (ix, iy) = (fx as usize, fy as usize);
+                    // through i32 (a cheaper conversion): the same index below 2^31, and a
+                    // saturated one (at least w or h, so outside as before) above it
+                    let (ix, iy) = (fx as i32 as usize, fy as i32 as usize);
                     if ix < w && iy < h {
                         p.data()[iy * w + ix]
                     } else {
@@ -79,14 +90,33 @@ pub fn median(p: &Plane<f32>) -> f32 {
 /// The `q`-quantile (`q` in `[0, 1]`) of the finite values of `p`, clipped ones included, on a
 /// 1024-bin histogram of `[0, 256)`; 127.5 when there is no finite value.
 pub fn percentile(p: &Plane<f32>, q: f64) -> f32 {
-    let mut hist = [0u64; 1024];
-    let mut n = 0u64;
-    for &v in p.data() {
+    // four interleaved histograms (no store-to-load chain on a repeated bin), non-finite
+    // values counted in a bin of their own (1024), no branches; the counts are exact, so
+    // their sums are the single histogram's
+    let mut sub = [[0u32; 1025]; 4];
+    let bin = |v: f32| -> usize {
         if v.is_finite() {
-            hist[((v.max(0.0) * 4.0) as usize).min(1023)] += 1;
-            n += 1;
+            // as `((v.max(0.0) * 4.0) as usize).min(1023)` (equal for every finite v)
+            (v.max(0.0) * 4.0).min(1023.0) as u32 as usize
+        } else {
+            1024
+        }
+    };
+    let data = p.data();
+    let mut quads = data.chunks_exact(4);
+    for q in &mut quads {
+        for (h, &v) in sub.iter_mut().zip(q) {
+            h[bin(v)] += 1;
         }
     }
+    for &v in quads.remainder() {
+        sub[0][bin(v)] += 1;
+    }
+    let mut hist = [0u64; 1024];
+    for (b, hv) in hist.iter_mut().enumerate() {
+        *hv = sub.iter().map(|h| h[b] as u64).sum();
+    }
+    let n: u64 = hist.iter().sum();
     if n == 0 {
         return 127.5;
     }
