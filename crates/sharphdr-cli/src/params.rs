@@ -278,6 +278,18 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
         "a kernel estimate replaces the delta only if it leaves less residual than this",
     ),
     (
+        "deblur.min_kernel_radius",
+        "pixels",
+        ">= 0; 0 disables the test",
+        "a kernel estimate spread less than this about its centroid (RMS) is taken as no blur",
+    ),
+    (
+        "deblur.reference_precision",
+        "fraction of the frame's data weight",
+        ">= 0",
+        "first pass: pixels where the shorter frames together weigh less than this are not used for a longer frame's kernel",
+    ),
+    (
         "deblur.latent_iterations",
         "CG iterations",
         "1..=500",

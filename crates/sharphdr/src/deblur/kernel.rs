@@ -81,6 +81,24 @@ impl Kernel {
         (sx / s, sy / s)
     }
 
+    /// The taps' RMS distance from their centroid, in pixels (0 for a single tap).
+    pub fn rms_radius(&self) -> f64 {
+        let (cx, cy) = self.centroid();
+        let (mut s, mut m) = (0.0, 0.0);
+        for y in 0..self.size {
+            for x in 0..self.size {
+                let v = self.get(x, y) as f64;
+                s += v;
+                m += v * ((x as f64 - cx).powi(2) + (y as f64 - cy).powi(2));
+            }
+        }
+        if s <= 0.0 {
+            0.0
+        } else {
+            (m / s).sqrt()
+        }
+    }
+
     /// The kernel moved by the integer shift `(dx, dy)` (taps falling off the support are
     /// dropped and the sum renormalised).
     pub fn shifted(&self, dx: isize, dy: isize) -> Kernel {

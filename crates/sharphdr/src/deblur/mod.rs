@@ -39,6 +39,7 @@ use crate::image::{Image, Plane};
 use crate::progress::{Event, Stage};
 use crate::response::weights::{noise_weight, taper_high, taper_low, NoiseModel};
 use crate::response::ResponseCurve;
+use rayon::prelude::*;
 use std::time::Instant;
 
 /// Which version of the joint estimation to run.
@@ -117,6 +118,23 @@ pub struct DeblurParams {
     /// delta's data residual (gradient domain, on the crop), `(0, 1]`; 1 disables the test.
     /// Default 0.8.
     pub blur_evidence: f64,
+    /// A kernel estimate whose RMS radius (the taps' spread about their centroid, pixels) is
+    /// below this is taken as no blur (the delta), `>= 0`; 0 disables the test. Default 1.5:
+    /// on the fifteen dev evaluation brackets the spurious kernels found on tripod brackets
+    /// measure 0.4-1.2 px and the blurred frames' estimates 1.8-10 px; deconvolving a
+    /// spurious near-delta kernel took Grace_Cathedral-static5 from 39.9 to 27-33 dB.
+    pub min_kernel_radius: f64,
+    /// First pass of [`Method::Default`]: a pixel counts as measured by the shorter frames
+    /// (the sharp reference a longer frame's kernel is estimated against) only where their
+    /// summed data weight is at least this fraction of the longer frame's own, `>= 0`.
+    /// Default 0.4. Where the reference is much noisier than the frame (dark areas seen
+    /// only at codes near 0 by the short frames), least squares favours a smoothing kernel
+    /// (errors in the regressor); on Grace_Cathedral-static5 the longest frame's estimate
+    /// explained 98% of the delta's residual although the bracket is static. Measured on
+    /// the dev brackets against 0: memorial-camera3 26.36 -> 26.70 dB, memorial-levin5
+    /// 29.67 -> 29.75, MtTamWest-camera3 32.12 -> 32.00, MtTamWest-levin5 34.66 -> 34.55;
+    /// 1.0 costs MtTamWest-levin5 1.1 dB.
+    pub reference_precision: f64,
     /// Side of the square crop the kernels are estimated on, pixels (>= 4 kernel sizes;
     /// clamped to the image). Default 384.
     pub crop_size: usize,
@@ -170,6 +188,8 @@ impl Default for DeblurParams {
             kernel_regularisation: 1e-3,
             kernel_threshold: 0.05,
             blur_evidence: 0.8,
+            min_kernel_radius: 1.5,
+            reference_precision: 0.4,
             crop_size: 384,
             precondition: Preconditioner::Diagonal,
             noise_shot: NoiseModel::default().shot,
@@ -246,6 +266,14 @@ impl DeblurParams {
                 "invalid kernel regularisation {} (expected >= 0)",
                 self.kernel_regularisation
             ));
+        }
+        for (name, v) in [
+            ("min kernel radius", self.min_kernel_radius),
+            ("reference precision", self.reference_precision),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(format!("invalid {name} {v} (expected a finite value >= 0)"));
+            }
         }
         if !(self.blur_evidence > 0.0 && self.blur_evidence <= 1.0) {
             return bad(format!(
@@ -990,7 +1018,9 @@ fn default_method(
         );
         // no-blur test: a frame whose estimate explains little more than the delta does is
         // taken as sharp (fitting noise with size^2 taps lowers the residual a few percent)
-        if est.residual > params.blur_evidence * est.delta_residual {
+        if est.residual > params.blur_evidence * est.delta_residual
+            || est.kernel.rms_radius() < params.min_kernel_radius
+        {
             Kernel::delta(init.size())
         } else {
             est.kernel
@@ -1024,10 +1054,12 @@ fn default_method(
                         *a += w;
                     }
                 }
+                let i = order[j];
+                let q = params.reference_precision as f32;
                 let measured: Vec<f32> = sum_w
                     .iter()
-                    .zip(&crop.inside)
-                    .map(|(&w, &ins)| (ins > 0.0 && w > 0.0) as u8 as f32)
+                    .zip(crop.inside.iter().zip(&crop.obs.w[i]))
+                    .map(|(&w, (&ins, &wi))| (ins > 0.0 && w > 0.0 && w >= q * wi) as u8 as f32)
                     .collect();
                 let frac = box_blur(&measured, gw, gh, r);
                 let ok: Vec<f32> = inside_ok
@@ -1035,14 +1067,19 @@ fn default_method(
                     .zip(&frac)
                     .map(|(&o, &f)| if f >= footprint { o } else { 0.0 })
                     .collect();
-                let i = order[j];
                 kernels[i] = estimate(i, &sharp, &ok, &kernels[i]);
             }
         } else {
             // the shortest frame's kernel stays the delta: it anchors E's geometry and
             // sharpness (re-estimating it lets blur leak from the long frames into it)
-            for &i in &order[1..] {
-                kernels[i] = estimate(i, &e, &inside_ok, &kernels[i]);
+            // the frames' estimates are independent: one task each (coarser than the FFTs'
+            // own row parallelism on the small crop grid; same result for any thread count)
+            let new: Vec<(usize, Kernel)> = order[1..]
+                .par_iter()
+                .map(|&i| (i, estimate(i, &e, &inside_ok, &kernels[i])))
+                .collect();
+            for (i, k) in new {
+                kernels[i] = k;
             }
         }
         // re-centre together: the mean centroid to the centre, E shifted to match
