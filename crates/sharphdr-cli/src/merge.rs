@@ -62,7 +62,7 @@ pub struct Args {
     /// Keep the classic (non-deblurred) result (the default at present; overrides --method).
     #[arg(long = "no-deblur")]
     pub no_deblur: bool,
-    /// Run the joint deblurring (opt-in: it costs 10-100x the classic merge; where its result
+    /// Run the joint deblurring (opt-in: it costs 10-30x the classic merge; where its result
     /// strays from the merge, the merge is kept with a warning) with this method: `default` (weighted, gradient-domain) or `paper`
     /// (Lu et al. 2009 as written, for reference; also sets deblur.max_iterations to 12).
     /// Without it the result is the classic merge.
