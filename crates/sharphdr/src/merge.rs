@@ -290,21 +290,13 @@ fn fused_pixel(
     t: &Tables,
 ) -> ([f32; 3], u8) {
     let n = frames.len();
-    let hi_t = &t.hi_packed;
     let mut zs = [[0.0f32; 3]; FUSED_MAX_FRAMES];
-    let mut num = [0.0f32; 3];
-    let mut den = [0.0f32; 3];
-    let (mut bw, mut bi) = (0.0f32, u8::MAX);
-    let (mut first, mut last, mut any_unclipped) = (u8::MAX, 0u8, false);
+    let mut acc = RgbAcc::new();
     for (i, (f, zi)) in frames.iter().zip(zs.iter_mut()).enumerate() {
         if x < f.lo || x >= f.hi {
             // outside: the warp's value 0 (read only by the no-frame fallback)
             continue;
         }
-        if first == u8::MAX {
-            first = i as u8;
-        }
-        last = i as u8;
         let z = match &f.warp {
             Some(rw) => rw.sample_rgb8(f.v, x),
             None => {
@@ -313,34 +305,79 @@ fn fused_pixel(
             }
         };
         *zi = z;
-        let s = lookup_hi(hi_t, 0.0f32.max(z[0]).max(z[1]).max(z[2]));
+        acc.add(i, z, &tabs[3 * i..3 * i + 3], t);
+    }
+    acc.finish(n, t, |k, c| zs[k][c])
+}
+
+/// The running sums of one RGB output pixel over the frames, shortest first (shared by
+/// [`merge_row_rgb`] and [`fused_pixel`]; the AVX2 kernel does the same in lanes).
+struct RgbAcc {
+    num: [f32; 3],
+    den: [f32; 3],
+    /// best green weight so far and its frame (`u8::MAX`: none)
+    bw: f32,
+    bi: u8,
+    /// first and last frame measuring the pixel (`u8::MAX`: none)
+    first: u8,
+    last: u8,
+    any_unclipped: bool,
+}
+
+impl RgbAcc {
+    #[inline(always)]
+    fn new() -> Self {
+        RgbAcc {
+            num: [0.0; 3],
+            den: [0.0; 3],
+            bw: 0.0,
+            bi: u8::MAX,
+            first: u8::MAX,
+            last: 0,
+            any_unclipped: false,
+        }
+    }
+
+    /// Frame `i` measures the pixel with codes `z`; `tab` is its three packed tables.
+    #[inline(always)]
+    fn add(&mut self, i: usize, z: [f32; 3], tab: &[[[f32; 4]; LUT]], t: &Tables) {
+        if self.first == u8::MAX {
+            self.first = i as u8;
+        }
+        self.last = i as u8;
+        let s = lookup_hi(&t.hi_packed, 0.0f32.max(z[0]).max(z[1]).max(z[2]));
         if s > 0.0 {
-            any_unclipped = true;
+            self.any_unclipped = true;
         }
         if s == 0.0 {
-            continue;
+            return;
         }
-        let tab = &tabs[3 * i..3 * i + 3];
-        for c in 0..3 {
-            let (lw, lx) = lookup_packed(&tab[c], z[c]);
+        for (c, tc) in tab.iter().enumerate().take(3) {
+            let (lw, lx) = lookup_packed(tc, z[c]);
             let wt = lw * s;
-            num[c] += lx * s;
-            den[c] += wt;
-            if c == 1 && wt > bw {
-                bw = wt;
-                bi = i as u8;
+            self.num[c] += lx * s;
+            self.den[c] += wt;
+            if c == 1 && wt > self.bw {
+                self.bw = wt;
+                self.bi = i as u8;
             }
         }
     }
-    let k = fallback(first, last, any_unclipped, n);
-    let o = std::array::from_fn(|c| {
-        if den[c] > 0.0 {
-            num[c] / den[c]
-        } else {
-            lookup(&t.xs[c], zs[k][c]) * t.inv_t[k]
-        }
-    });
-    (o, if bi == u8::MAX { k as u8 } else { bi })
+
+    /// The radiance and the trusted frame; where no frame weighs in, the fallback frame's
+    /// code `code(k, c)` through its curve.
+    #[inline(always)]
+    fn finish(&self, n: usize, t: &Tables, code: impl Fn(usize, usize) -> f32) -> ([f32; 3], u8) {
+        let k = fallback(self.first, self.last, self.any_unclipped, n);
+        let o = std::array::from_fn(|c| {
+            if self.den[c] > 0.0 {
+                self.num[c] / self.den[c]
+            } else {
+                lookup(&t.xs[c], code(k, c)) * t.inv_t[k]
+            }
+        });
+        (o, if self.bi == u8::MAX { k as u8 } else { self.bi })
+    }
 }
 
 /// The merge's output buffers (`nc` planes and the trusted-frame map), rows filled in
@@ -702,47 +739,16 @@ fn merge_row_rgb(
     };
     let (o0, o1, o2, trow) = (&mut o0[..w], &mut o1[..w], &mut o2[..w], &mut trow[..w]);
     for x in 0..w {
-        let mut num = [0.0f32; 3];
-        let mut den = [0.0f32; 3];
-        let (mut bw, mut bi) = (0.0f32, u8::MAX);
-        let (mut first, mut last, mut any_unclipped) = (u8::MAX, 0u8, false);
+        let mut acc = RgbAcc::new();
         for i in 0..n {
             if vrows[i][x] == 0 {
                 continue;
             }
-            if first == u8::MAX {
-                first = i as u8;
-            }
-            last = i as u8;
             let z = [zrows[3 * i][x], zrows[3 * i + 1][x], zrows[3 * i + 2][x]];
-            let s = lookup_hi(&t.hi_packed, 0.0f32.max(z[0]).max(z[1]).max(z[2]));
-            if s > 0.0 {
-                any_unclipped = true;
-            }
-            if s == 0.0 {
-                continue;
-            }
-            let tab = &tabs[3 * i..3 * i + 3];
-            for c in 0..3 {
-                let (lw, lx) = lookup_packed(&tab[c], z[c]);
-                let wt = lw * s;
-                num[c] += lx * s;
-                den[c] += wt;
-                if c == 1 && wt > bw {
-                    bw = wt;
-                    bi = i as u8;
-                }
-            }
+            acc.add(i, z, &tabs[3 * i..3 * i + 3], t);
         }
-        let k = fallback(first, last, any_unclipped, n);
-        for (c, o) in [&mut o0[x], &mut o1[x], &mut o2[x]].into_iter().enumerate() {
-            *o = if den[c] > 0.0 {
-                num[c] / den[c]
-            } else {
-                lookup(&t.xs[c], zrows[k * 3 + c][x]) * t.inv_t[k]
-            };
-        }
-        trow[x] = if bi == u8::MAX { k as u8 } else { bi };
+        let (o, k) = acc.finish(n, t, |k, c| zrows[k * 3 + c][x]);
+        (o0[x], o1[x], o2[x], trow[x]) = (o[0], o[1], o[2], k);
     }
 }
 

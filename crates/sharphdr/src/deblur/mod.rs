@@ -533,6 +533,11 @@ impl Window {
         f: impl Fn(usize, usize) -> f32,
     ) -> Vec<f32> {
         let mut v = vec![outside; self.gw * self.gh];
+        self.for_each_inside(iw, ih, |i, x, y| v[i] = f(x, y));
+        v
+    }
+    /// Calls `f(grid index, x, y)` for every grid pixel inside the `iw x ih` image.
+    fn for_each_inside(&self, iw: usize, ih: usize, mut f: impl FnMut(usize, usize, usize)) {
         for gy in 0..self.gh {
             let y = self.y0 + gy as isize;
             if y < 0 || y >= ih as isize {
@@ -543,10 +548,9 @@ impl Window {
                 if x < 0 || x >= iw as isize {
                     continue;
                 }
-                v[gy * self.gw + gx] = f(x as usize, y as usize);
+                f(gy * self.gw + gx, x as usize, y as usize);
             }
         }
-        v
     }
     /// Like [`Window::gather`] but replicating the nearest image pixel outside.
     fn gather_clamped(&self, iw: usize, ih: usize, f: impl Fn(usize, usize) -> f32) -> Vec<f32> {
@@ -627,22 +631,12 @@ fn observations(
     let norm = wnorm.unwrap_or_else(|| {
         let mut s = 0.0f64;
         let mut cnt = 0usize;
-        for gy in 0..win.gh {
-            let y = win.y0 + gy as isize;
-            if y < 0 || y >= ih as isize {
-                continue;
+        win.for_each_inside(iw, ih, |i, _, _| {
+            cnt += 1;
+            for wi in &w {
+                s += wi[i] as f64;
             }
-            for gx in 0..win.gw {
-                let x = win.x0 + gx as isize;
-                if x < 0 || x >= iw as isize {
-                    continue;
-                }
-                cnt += 1;
-                for wi in &w {
-                    s += wi[gy * win.gw + gx] as f64;
-                }
-            }
-        }
+        });
         if s > 0.0 {
             cnt as f64 / s
         } else {
@@ -1220,23 +1214,12 @@ fn solve_full(
         if let Some(g) = &channels[gc].as_ref().filter(|_| c != gc) {
             // start from the merge times the green solution's ratio to the green merge
             let mg = &input.initial.channels[gc];
-            for gy in 0..fwin.gh {
-                let y = fwin.y0 + gy as isize;
-                if y < 0 || y >= h as isize {
-                    continue;
+            fwin.for_each_inside(w, h, |i, x, y| {
+                let f = mg.get(x, y);
+                if f > 1e-6 * scales[gc] {
+                    e[i] *= (g.get(x, y) / f).clamp(0.25, 4.0);
                 }
-                for gx in 0..fwin.gw {
-                    let x = fwin.x0 + gx as isize;
-                    if x < 0 || x >= w as isize {
-                        continue;
-                    }
-                    let (x, y) = (x as usize, y as usize);
-                    let f = mg.get(x, y);
-                    if f > 1e-6 * scales[gc] {
-                        e[gy * fwin.gw + gx] *= (g.get(x, y) / f).clamp(0.25, 4.0);
-                    }
-                }
-            }
+            });
             iterations = params.final_colour_iterations;
         }
         let sys = latent::WeightedSystem {
