@@ -2,10 +2,12 @@
 """Deblurring diagnostics on evaluation cases: score and kernel NCC against the truth.
 
   python3 scripts/deblur_diag.py CASE_DIR... [--bin target/release/sharphdr] [--extra "--method default"]
+                                [--truth-align]
 
 For each case runs `sharphdr merge` twice (--no-deblur and with EXTRA), scores both with
 ../shared/eval/score.py and prints, per frame, the normalised cross-correlation (after the best
-integer shift) of the estimated kernel with the true one.
+integer shift) of the estimated kernel with the true one. With --truth-align both runs get the
+case's true motion (truth.json) through --alignment-in instead of estimating it.
 """
 import argparse, json, os, subprocess, sys, tempfile, time
 import numpy as np
@@ -23,7 +25,7 @@ def ncc(a, b):
     return float(c.max() / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-300))
 
 
-def run(case, binary, extra, tag):
+def run(case, binary, extra, tag, truth_align=False):
     truth = json.load(open(os.path.join(case, "truth.json")))
     files = [os.path.join(case, f["file"]) for f in truth["frames"]]
     times = open(os.path.join(case, "times.txt")).read().strip()
@@ -34,6 +36,11 @@ def run(case, binary, extra, tag):
            "--report", os.path.join(out, "rep.json")]
     if not files[0].endswith(".jpg"):
         cmd += ["--times", times]
+    if truth_align:
+        al = os.path.join(out, "align.json")
+        json.dump([{k: f[k] for k in ("dx", "dy", "theta_deg")} for f in truth["frames"]],
+                  open(al, "w"))
+        cmd += ["--alignment-in", al]
     cmd += extra
     if "--no-deblur" not in extra:
         cmd += ["--kernels", os.path.join(out, "k")]
@@ -63,14 +70,15 @@ def main():
     ap.add_argument("--bin", default=os.path.join(ROOT, "target", "release", "sharphdr"))
     ap.add_argument("--extra", default="--method default")
     ap.add_argument("--no-base", action="store_true")
+    ap.add_argument("--truth-align", action="store_true")
     a = ap.parse_args()
     for case in a.cases:
         name = os.path.basename(case.rstrip("/"))
         if not a.no_base:
-            b = run(case, a.bin, ["--no-deblur"], "base")
+            b = run(case, a.bin, ["--no-deblur"], "base", a.truth_align)
             if b:
                 print(f"{name:28s} nodeblur psnr {b[0]['psnr_mu']:.2f} ssim {b[0]['ssim_mu']:.3f} log2 {b[0]['log2_rmse']:.3f} {b[1]:.1f}s")
-        r = run(case, a.bin, a.extra.split(), "deblur")
+        r = run(case, a.bin, a.extra.split(), "deblur", a.truth_align)
         if r:
             s, dt, ks, out = r
             kt = " ".join(f"{n:.2f}/{sz}" for n, sz in ks)

@@ -36,6 +36,11 @@ pub struct Args {
     /// Write a JSON report: frames, alignment, per-stage milliseconds, warnings.
     #[arg(long)]
     pub report: Option<PathBuf>,
+    /// Use this alignment instead of estimating one: a JSON array of {"dx", "dy",
+    /// "theta_deg"}, one per image in the order of IMAGES (the convention of the report), or a
+    /// report written by --report (its "frames" and "alignment" are matched to IMAGES by index).
+    #[arg(long = "alignment-in", value_name = "FILE")]
+    pub alignment_in: Option<PathBuf>,
     /// Skip alignment (tripod brackets).
     #[arg(long = "no-align")]
     pub no_align: bool,
@@ -158,6 +163,79 @@ fn check_ext(path: &Path, allowed: &[&str], what: &str) -> Result<(), Failure> {
     Ok(())
 }
 
+/// Reads `--alignment-in` (see [`Args::alignment_in`]) into one motion per frame in the
+/// bracket's sorted order.
+fn read_alignment(
+    p: &Path,
+    bracket: &sharphdr::Bracket,
+) -> Result<Vec<sharphdr::align::Transform>, Failure> {
+    use sharphdr::align::Transform;
+    let bad = |msg: String| Failure::from(sharphdr::Error::input(p, msg));
+    let text = std::fs::read_to_string(p).map_err(|e| Failure::from(sharphdr::Error::io(p, e)))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| bad(format!("not valid JSON ({e})")))?;
+    let n = bracket.frames().len();
+    let parse = |x: &serde_json::Value| -> Result<Transform, Failure> {
+        serde_json::from_value::<Transform>(x.clone()).map_err(|e| {
+            bad(format!(
+                "expected {{\"dx\": .., \"dy\": .., \"theta_deg\": ..}} per frame ({e})"
+            ))
+        })
+    };
+    // per IMAGES index
+    let mut by_index: Vec<Option<Transform>> = vec![None; n];
+    match &v {
+        serde_json::Value::Array(items) => {
+            if items.len() != n {
+                return Err(bad(format!(
+                    "{} motions for {n} images (expected one per image, in the order of IMAGES)",
+                    items.len()
+                )));
+            }
+            for (slot, x) in by_index.iter_mut().zip(items) {
+                *slot = Some(parse(x)?);
+            }
+        }
+        serde_json::Value::Object(o) => {
+            let (Some(serde_json::Value::Array(frames)), Some(serde_json::Value::Array(al))) =
+                (o.get("frames"), o.get("alignment"))
+            else {
+                return Err(bad(
+                    "expected a JSON array of motions or a report with \"frames\" and \"alignment\""
+                        .into(),
+                ));
+            };
+            if frames.len() != n || al.len() != n {
+                return Err(bad(format!(
+                    "the report has {} frames and {} motions for {n} images",
+                    frames.len(),
+                    al.len()
+                )));
+            }
+            for (f, x) in frames.iter().zip(al) {
+                let i = f
+                    .get("index")
+                    .and_then(|i| i.as_u64())
+                    .filter(|&i| (i as usize) < n)
+                    .ok_or_else(|| bad("a frame without a valid \"index\"".into()))?
+                    as usize;
+                by_index[i] = Some(parse(x)?);
+            }
+        }
+        _ => {
+            return Err(bad(
+                "expected a JSON array of motions or a report with \"frames\" and \"alignment\""
+                    .into(),
+            ))
+        }
+    }
+    bracket
+        .frames()
+        .iter()
+        .map(|f| by_index[f.index].ok_or_else(|| bad(format!("no motion for image {}", f.index))))
+        .collect()
+}
+
 pub fn run(a: Args) -> Result<(), Failure> {
     a.extras.validate()?;
     let mut rep = a.extras.reporter();
@@ -208,6 +286,11 @@ pub fn run(a: Args) -> Result<(), Failure> {
         settings = settings.load_over(p)?;
     }
     if a.no_align {
+        if a.alignment_in.is_some() {
+            return Err(usage(
+                "--alignment-in and --no-align exclude each other (give one)".to_string(),
+            ));
+        }
         settings.stages.align = false;
     }
     if a.no_deblur {
@@ -318,9 +401,14 @@ pub fn run(a: Args) -> Result<(), Failure> {
         }
         None => None,
     };
+    let alignment_in = match &a.alignment_in {
+        Some(p) => Some(read_alignment(p, &bracket)?),
+        None => None,
+    };
     let params = Params {
         reference,
         no_align: !settings.stages.align,
+        alignment_in,
         response_in,
         deblur,
         align: settings.align.clone(),

@@ -185,3 +185,100 @@ fn response_in_round_trips() {
         assert!((x - y).abs() <= 1e-7 * x.abs(), "{x} vs {y}");
     }
 }
+
+#[test]
+fn alignment_in_reuses_a_report_in_any_frame_order() {
+    let d = tempfile::tempdir().unwrap();
+    let f = write_bracket(d.path(), &[0.25, 1.0, 4.0], 64, 48);
+    let (a, rep) = (d.path().join("a.pfm"), d.path().join("a.json"));
+    let o = run(&[
+        "merge",
+        s(&f[0]),
+        s(&f[1]),
+        s(&f[2]),
+        "--times",
+        "1/4,1,4",
+        "-o",
+        s(&a),
+        "--report",
+        s(&rep),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // the report's frames are matched to IMAGES by file index, so another order works
+    let b = d.path().join("b.pfm");
+    let o = run(&[
+        "merge",
+        s(&f[0]),
+        s(&f[1]),
+        s(&f[2]),
+        "--times",
+        "1/4,1,4",
+        "-o",
+        s(&b),
+        "--alignment-in",
+        s(&rep),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    // an array in IMAGES order: the identity for every frame is the --no-align result
+    let (c, na) = (d.path().join("c.pfm"), d.path().join("na.pfm"));
+    let arr = d.path().join("id.json");
+    std::fs::write(&arr, r#"[{"dx":0,"dy":0,"theta_deg":0},{"dx":0,"dy":0,"theta_deg":0},{"dx":0,"dy":0,"theta_deg":0}]"#).unwrap();
+    for (out, extra) in [
+        (&c, ["--alignment-in", s(&arr)]),
+        (&na, ["--no-align", "-q"]),
+    ] {
+        let o = run(&[
+            "merge",
+            s(&f[2]),
+            s(&f[0]),
+            s(&f[1]),
+            "--times",
+            "4,1/4,1",
+            "-o",
+            s(out),
+            extra[0],
+            extra[1],
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    assert_eq!(std::fs::read(&c).unwrap(), std::fs::read(&na).unwrap());
+    // the wrong count: exit 1, the file named, nothing written
+    let bad = d.path().join("bad.json");
+    std::fs::write(&bad, r#"[{"dx":0,"dy":0,"theta_deg":0}]"#).unwrap();
+    let e = d.path().join("e.pfm");
+    let o = run(&[
+        "merge",
+        s(&f[0]),
+        s(&f[1]),
+        s(&f[2]),
+        "--times",
+        "1/4,1,4",
+        "-o",
+        s(&e),
+        "--alignment-in",
+        s(&bad),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("bad.json") && err.contains("1 motions for 3 images"),
+        "{err}"
+    );
+    assert!(!e.exists());
+    // with --no-align: a usage error
+    let o = run(&[
+        "merge",
+        s(&f[0]),
+        s(&f[1]),
+        s(&f[2]),
+        "--times",
+        "1/4,1,4",
+        "-o",
+        s(&e),
+        "--alignment-in",
+        s(&arr),
+        "--no-align",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+}

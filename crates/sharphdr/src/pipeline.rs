@@ -18,6 +18,9 @@ pub struct Params {
     pub reference: Option<usize>,
     /// Skip alignment (tripod brackets).
     pub no_align: bool,
+    /// Use these motions (one per frame, sorted order, see [`Transform`]) instead of
+    /// estimating them (a known alignment: a previous run's report, or a simulation's truth).
+    pub alignment_in: Option<Vec<Transform>>,
     pub align: AlignParams,
     pub response: ResponseParams,
     /// Use this response instead of recovering one.
@@ -135,7 +138,23 @@ pub fn reconstruct_with(
         total: n,
     });
     let mut alignment = vec![Transform::default(); n];
-    if !params.no_align {
+    if let Some(given) = &params.alignment_in {
+        if given.len() != n {
+            return Err(Error::InvalidParameter(format!(
+                "{} given motions for {n} frames (expected one per frame)",
+                given.len()
+            )));
+        }
+        if let Some(t) = given
+            .iter()
+            .find(|t| !(t.dx.is_finite() && t.dy.is_finite() && t.theta_deg.is_finite()))
+        {
+            return Err(Error::InvalidParameter(format!(
+                "given motion {t:?} is not finite"
+            )));
+        }
+        alignment.clone_from(given);
+    } else if !params.no_align {
         // the reference's pyramid and smoothed refinement levels are made once for all frames
         // (the same estimates as align::estimate per frame, bit for bit)
         let prepared =
