@@ -266,6 +266,18 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
         "gradient prior weight on E relative to the data precision",
     ),
     (
+        "deblur.prior_exponent",
+        "dimensionless",
+        "(0, 2]",
+        "exponent of the final solve's gradient prior: 2 quadratic, below 2 sparse (edge-preserving, reweighted least squares)",
+    ),
+    (
+        "deblur.prior_edge_scale",
+        "noise standard deviations",
+        "> 0",
+        "gradient size at which the sparse prior starts to relax",
+    ),
+    (
         "deblur.loop_prior_weight",
         "dimensionless",
         "> 0",

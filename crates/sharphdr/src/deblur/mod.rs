@@ -85,11 +85,13 @@ pub struct DeblurParams {
     /// Default 0.01.
     pub tolerance: f64,
     /// Gradient prior weight on E relative to the local data precision (dimensionless,
-    /// positive), used by the final full-resolution solve. Default 1e-2, measured on the dev
-    /// evaluation brackets (memorial and MtTamWest, levin5 and camera3, where the kernels are
-    /// good): PSNR-mu rises from 1e-4 to 1e-2 on all four (e.g. memorial-levin5 25.98 ->
-    /// 28.69 dB before the clamp to the merge's local range) and SSIM peaks at 1e-2; 3e-2 and
-    /// 1e-1 lose SSIM. (The synthetic bracket of tests/deblur.rs is flat over 1e-6..3e-3.)
+    /// positive), used by the final full-resolution solve. Default 5e-2, with the sparse prior
+    /// (`prior_exponent` 0.8), which lets it smooth noise harder without blurring edges. With
+    /// the quadratic prior, measured on the dev evaluation brackets (memorial and MtTamWest,
+    /// levin5 and camera3, where the kernels are good): PSNR-mu rises from 1e-4 to 1e-2 on all
+    /// four and SSIM peaks at 1e-2; 3e-2 and 1e-1 lose SSIM. With the sparse prior 3e-2 and
+    /// 5e-2 score within 0.2 dB, 1e-1 loses SSIM. (The synthetic bracket of tests/deblur.rs
+    /// is flat over 1e-6..3e-3.)
     pub prior_weight: f64,
     /// Gradient prior weight of the latent solves inside the loop (on the crop), same units
     /// as `prior_weight`. Default 1e-5: the kernel step needs a sharp E.
@@ -107,6 +109,22 @@ pub struct DeblurParams {
     /// where deblurring is accepted it scores within -0.001 SSIM and +0.00 to +0.12 dB
     /// PSNR-mu of 20 steps from the merge (0 steps, the ratio alone, loses up to 0.9 dB).
     pub final_colour_iterations: usize,
+    /// Exponent `alpha` of the final solve's gradient prior, `(0, 2]`: 2 is the quadratic
+    /// (Tikhonov) prior; below 2 the prior is sparse (edge-preserving), by iteratively
+    /// reweighted least squares: the green solve runs half its steps quadratic, then each
+    /// gradient's weight is multiplied by `(1 + g^2 Omega / s^2)^((alpha - 2) / 2)`, `g` the
+    /// gradient of that solution, `Omega` its data precision (so `g sqrt(Omega)` is the
+    /// gradient in units of the noise) and `s` = `prior_edge_scale`; the other channels take
+    /// the factors of their start. Default 0.8 (with `prior_weight` 5e-2 and
+    /// `prior_edge_scale` 2): on the four dev evaluation brackets where deblurring is
+    /// accepted (memorial and MtTamWest, levin5 and camera3) PSNR-mu rises by 0.15 to 0.70 dB
+    /// and SSIM by 0 to 0.006 over the quadratic prior at its best weight (1e-2); alpha 0.5
+    /// scores the same, and 30 final steps instead of 20 change nothing.
+    pub prior_exponent: f64,
+    /// Edge scale `s` of the sparse prior, `> 0`: in units of the median precision-weighted
+    /// gradient of the solution (the data weights are relative, so the median sets the unit).
+    /// Default 2 (1.5 and 3 score within 0.2 dB).
+    pub prior_edge_scale: f64,
     /// Conjugate-gradient iterations of each kernel solve, 1..=500. Default 100.
     pub kernel_iterations: usize,
     /// Tikhonov weight on kernel taps relative to the data energy per tap (dimensionless,
@@ -179,11 +197,13 @@ impl Default for DeblurParams {
             kernel_size: 31,
             max_iterations: 6,
             tolerance: 0.01,
-            prior_weight: 1e-2,
+            prior_weight: 5e-2,
             loop_prior_weight: 1e-5,
             latent_iterations: 25,
             final_iterations: 20,
             final_colour_iterations: 5,
+            prior_exponent: 0.8,
+            prior_edge_scale: 2.0,
             kernel_iterations: 100,
             kernel_regularisation: 1e-3,
             kernel_threshold: 0.05,
@@ -234,6 +254,18 @@ impl DeblurParams {
             if !(1..=500).contains(&v) {
                 return bad(format!("invalid {name} {v} (expected 1..=500)"));
             }
+        }
+        if !(self.prior_exponent > 0.0 && self.prior_exponent <= 2.0) {
+            return Err(Error::InvalidParameter(format!(
+                "invalid prior exponent {} (expected 0 < alpha <= 2)",
+                self.prior_exponent
+            )));
+        }
+        if !(self.prior_edge_scale > 0.0 && self.prior_edge_scale.is_finite()) {
+            return Err(Error::InvalidParameter(format!(
+                "invalid prior edge scale {} (expected > 0)",
+                self.prior_edge_scale
+            )));
         }
         if self.final_colour_iterations > 500 {
             return bad(format!(
@@ -1203,10 +1235,11 @@ fn solve_full(
     let order: Vec<usize> = std::iter::once(gc)
         .chain((0..nc).filter(|&c| c != gc))
         .collect();
+    let sparse = params.prior_exponent < 2.0;
     for c in order {
         let scale = scales[c];
         let (obs, _) = observations(input, tables, c, scale, &fwin, None);
-        let (omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r);
+        let (mut omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r);
         let fill =
             fwin.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y) / scales[c]);
         let mut e = fill.clone();
@@ -1221,6 +1254,27 @@ fn solve_full(
                 }
             });
             iterations = params.final_colour_iterations;
+            if sparse {
+                reweight_prior(&mut omega, &e, fwin.gw, fwin.gh, params);
+            }
+        } else if sparse {
+            // green: half the steps with the quadratic prior, then reweighted on that solution
+            let first = iterations / 2;
+            let sys = latent::WeightedSystem {
+                fft: &ffft,
+                b: obs.b.iter().map(|v| v.as_slice()).collect(),
+                w: obs.w.iter().map(|v| v.as_slice()).collect(),
+                k: kspec.iter().map(|v| v.as_slice()).collect(),
+                shift: kernels.iter().map(Kernel::single_tap).collect(),
+                lambda: params.prior_weight as f32,
+                omega: [&omega[0], &omega[1]],
+                mu: &mu,
+                fill: &fill,
+            };
+            latent::solve_weighted(&sys, &mut e, first, 1e-4, params.precondition);
+            drop(sys);
+            reweight_prior(&mut omega, &e, fwin.gw, fwin.gh, params);
+            iterations -= first;
         }
         let sys = latent::WeightedSystem {
             fft: &ffft,
@@ -1254,6 +1308,50 @@ fn solve_full(
         final_energy,
         final_change,
     )
+}
+
+/// The sparse prior's reweighting (see [`DeblurParams::prior_exponent`]): each gradient
+/// weight `omega[d]` times `(1 + q / (s^2 m))^((alpha - 2) / 2)` with `q = g^2 omega[d]`,
+/// `g` the forward difference of `e` in direction `d` (circular, as the system's) and `m`
+/// the median of `q` over the grid (the data weights are relative, not inverse variances:
+/// the median precision-weighted gradient, mostly noise and texture, sets the unit).
+fn reweight_prior(omega: &mut [Vec<f32>; 2], e: &[f32], gw: usize, gh: usize, p: &DeblurParams) {
+    let ex = ((p.prior_exponent - 2.0) / 2.0) as f32;
+    let q = |o: &[f32], i: usize, j: usize| {
+        let g = e[j] - e[i];
+        g * g * o[i]
+    };
+    // the median of q over a fixed subsample (every 7th pixel, both directions)
+    let mut sample: Vec<f32> = Vec::with_capacity(2 * gw * gh / 7 + 2);
+    for i in (0..gw * gh).step_by(7) {
+        let (x, y) = (i % gw, i / gw);
+        sample.push(q(&omega[0], i, y * gw + (x + 1) % gw));
+        sample.push(q(&omega[1], i, ((y + 1) % gh) * gw + x));
+    }
+    let mid = sample.len() / 2;
+    let m = if sample.is_empty() {
+        0.0
+    } else {
+        *sample.select_nth_unstable_by(mid, f32::total_cmp).1
+    };
+    if !(m > 0.0 && m.is_finite()) {
+        return;
+    }
+    let inv = (1.0 / (p.prior_edge_scale * p.prior_edge_scale * m as f64)) as f32;
+    let [ox, oy] = omega;
+    ox.par_chunks_mut(gw)
+        .zip(oy.par_chunks_mut(gw))
+        .enumerate()
+        .for_each(|(y, (rx, ry))| {
+            let yn = (y + 1) % gh;
+            for x in 0..gw {
+                let v = e[y * gw + x];
+                let gx = e[y * gw + (x + 1) % gw] - v;
+                let gy = e[yn * gw + x] - v;
+                rx[x] *= (1.0 + gx * gx * rx[x] * inv).powf(ex);
+                ry[x] *= (1.0 + gy * gy * ry[x] * inv).powf(ex);
+            }
+        });
 }
 
 // ---------------------------------------------------------------------------------------
@@ -1383,4 +1481,53 @@ fn paper_method(
         low_frequency_change: 0.0,
         rejected: false,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The sparse prior's reweighting keeps flat noise under the quadratic prior (factor
+    /// near 1) and releases a step edge (factor far below 1); the quadratic exponent changes
+    /// nothing.
+    #[test]
+    fn reweighting_releases_edges_and_keeps_flat_noise() {
+        let (gw, gh) = (64usize, 32usize);
+        // a step of 1 at x = 32 under small deterministic noise
+        let mut state = 12345u64;
+        let e: Vec<f32> = (0..gw * gh)
+            .map(|i| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+                let n = ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.02;
+                n + if (8..32).contains(&(i % gw)) {
+                    0.0
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        let base = [vec![1.0f32; gw * gh], vec![1.0f32; gw * gh]];
+        let mut p = DeblurParams::default();
+        let mut om = base.clone();
+        reweight_prior(&mut om, &e, gw, gh, &p);
+        let mut flat = Vec::new();
+        for y in 0..gh {
+            // across the step (x = 31 -> 32): released
+            assert!(om[0][y * gw + 31] < 0.05, "{}", om[0][y * gw + 31]);
+            for x in 10..30 {
+                flat.push(om[0][y * gw + x]);
+                flat.push(om[1][y * gw + x]);
+            }
+        }
+        // flat: the noise's gradients are spread about their median (the unit), so single
+        // factors reach about 0.5 at the tail; on average the prior stays near quadratic
+        let mean = flat.iter().sum::<f32>() / flat.len() as f32;
+        let min = flat.iter().cloned().fold(f32::MAX, f32::min);
+        assert!(mean > 0.7 && min > 0.3, "mean {mean} min {min}");
+        assert!(flat.iter().all(|&v| v <= 1.0));
+        p.prior_exponent = 2.0;
+        let mut q = base.clone();
+        reweight_prior(&mut q, &e, gw, gh, &p);
+        assert_eq!(q, base);
+    }
 }
