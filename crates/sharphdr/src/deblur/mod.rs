@@ -635,31 +635,32 @@ fn observations(
 ) -> (Observations, f64) {
     let (iw, ih) = (input.initial.width(), input.initial.height());
     let n = input.frames.len();
-    let mut b = Vec::with_capacity(n);
-    let mut w = Vec::with_capacity(n);
-    for i in 0..n {
-        let f = &input.frames[i];
-        let e = input.exposures[i];
-        let ch = &f.channels[c];
-        let bi = win.gather(iw, ih, 0.0, |x, y| {
-            input.curve.exposure(c, ch.get(x, y)) / (e as f32 * scale)
-        });
-        let e2 = (e * e) as f32;
-        let wi = win.gather(iw, ih, 0.0, |x, y| {
-            if input.valid[i].get(x, y) == 0 {
-                return 0.0;
-            }
-            let zmax = f
-                .channels
-                .iter()
-                .map(|p| p.get(x, y))
-                .fold(0.0f32, f32::max);
-            let z = ch.get(x, y).round().clamp(0.0, 255.0) as usize;
-            tables[c][z] * taper_high(zmax as f64) as f32 * e2
-        });
-        b.push(bi);
-        w.push(wi);
-    }
+    // frames in parallel (each gather is independent; the same values for any thread count)
+    let (b, mut w): (Vec<Vec<f32>>, Vec<Vec<f32>>) = (0..n)
+        .into_par_iter()
+        .map(|i| {
+            let f = &input.frames[i];
+            let e = input.exposures[i];
+            let ch = &f.channels[c];
+            let bi = win.gather(iw, ih, 0.0, |x, y| {
+                input.curve.exposure(c, ch.get(x, y)) / (e as f32 * scale)
+            });
+            let e2 = (e * e) as f32;
+            let wi = win.gather(iw, ih, 0.0, |x, y| {
+                if input.valid[i].get(x, y) == 0 {
+                    return 0.0;
+                }
+                let zmax = f
+                    .channels
+                    .iter()
+                    .map(|p| p.get(x, y))
+                    .fold(0.0f32, f32::max);
+                let z = ch.get(x, y).round().clamp(0.0, 255.0) as usize;
+                tables[c][z] * taper_high(zmax as f64) as f32 * e2
+            });
+            (bi, wi)
+        })
+        .unzip();
     let norm = wnorm.unwrap_or_else(|| {
         let mut s = 0.0f64;
         let mut cnt = 0usize;
@@ -675,11 +676,11 @@ fn observations(
             1.0
         }
     });
-    for wi in w.iter_mut() {
+    w.par_iter_mut().for_each(|wi| {
         for v in wi.iter_mut() {
             *v = (*v as f64 * norm) as f32;
         }
-    }
+    });
     (Observations { b, w }, norm)
 }
 
@@ -835,35 +836,115 @@ const CLAMP_HIGH: f32 = 4.0;
 /// `v` clamped per pixel to `[CLAMP_LOW * min, CLAMP_HIGH * max]` of `merge` over the
 /// `(2r+1)^2` window around it.
 fn clamp_to_merge(v: &Plane<f32>, merge: &Plane<f32>, r: usize) -> Plane<f32> {
-    let (lo, hi) = (
-        window_extreme(merge, r, f32::min),
-        window_extreme(merge, r, f32::max),
-    );
-    Plane::from_fn(v.width(), v.height(), |x, y| {
-        let (a, b) = (lo.get(x, y) * CLAMP_LOW, hi.get(x, y) * CLAMP_HIGH);
-        let x = v.get(x, y);
-        if a.is_finite() && b.is_finite() && a <= b {
-            x.clamp(a, b)
-        } else {
-            x
-        }
-    })
+    let (lo, hi) = window_extremes(merge, r);
+    let (w, h) = (v.width(), v.height());
+    let mut out = vec![0.0f32; w * h];
+    out.par_chunks_mut(w.max(1))
+        .zip(v.data().par_chunks(w.max(1)))
+        .zip(lo.par_chunks(w.max(1)).zip(hi.par_chunks(w.max(1))))
+        .for_each(|((o, vr), (lr, hr))| {
+            for (((o, &x), &l), &u) in o.iter_mut().zip(vr).zip(lr).zip(hr) {
+                let (a, b) = (l * CLAMP_LOW, u * CLAMP_HIGH);
+                *o = if a.is_finite() && b.is_finite() && a <= b {
+                    x.clamp(a, b)
+                } else {
+                    x
+                };
+            }
+        });
+    Plane::from_vec(w, h, out)
 }
 
-/// The minimum or maximum (`pick`) of `p` over the `(2r+1)^2` window around each pixel
-/// (clamped at the borders), separable.
-fn window_extreme(p: &Plane<f32>, r: usize, pick: fn(f32, f32) -> f32) -> Plane<f32> {
+/// The minimum and the maximum of `p` over the `(2r+1)^2` window around each pixel (clamped
+/// at the borders: only pixels inside count), row-major `w * h` each. Separable, each pass
+/// the van Herk / Gil-Werman running extreme (three comparisons per pixel whatever `r`), rows
+/// in parallel; the column pass runs on the transpose. NaNs are ignored as by `f32::min`.
+fn window_extremes(p: &Plane<f32>, r: usize) -> (Vec<f32>, Vec<f32>) {
     let (w, h) = (p.width(), p.height());
-    let rows = Plane::from_fn(w, h, |x, y| {
-        (x.saturating_sub(r)..(x + r + 1).min(w))
-            .map(|k| p.get(k, y))
-            .fold(p.get(x, y), pick)
-    });
-    Plane::from_fn(w, h, |x, y| {
-        (y.saturating_sub(r)..(y + r + 1).min(h))
-            .map(|k| rows.get(x, k))
-            .fold(rows.get(x, y), pick)
-    })
+    let rows = |src: &[f32], n: usize, len: usize, pick: fn(f32, f32) -> f32, id: f32| {
+        let mut out = vec![0.0f32; src.len()];
+        out.par_chunks_mut(len.max(1))
+            .zip(src.par_chunks(len.max(1)))
+            .for_each_init(
+                || {
+                    (
+                        vec![0.0f32; len + 2 * r],
+                        vec![0.0f32; len + 2 * r],
+                        vec![0.0f32; len + 2 * r],
+                    )
+                },
+                |(pad, g, hs), (o, s)| running_extreme(s, o, r, pick, id, pad, g, hs),
+            );
+        debug_assert_eq!(out.len(), n * len);
+        out
+    };
+    let lo = rows(p.data(), h, w, f32::min, f32::INFINITY);
+    let hi = rows(p.data(), h, w, f32::max, f32::NEG_INFINITY);
+    let (lo_t, hi_t) = (transpose(&lo, w, h), transpose(&hi, w, h));
+    let lo = transpose(&rows(&lo_t, w, h, f32::min, f32::INFINITY), h, w);
+    let hi = transpose(&rows(&hi_t, w, h, f32::max, f32::NEG_INFINITY), h, w);
+    (lo, hi)
+}
+
+/// `out[i] = pick` of `s[i - r ..= i + r]` (clipped to the slice), by van Herk / Gil-Werman:
+/// block-wise prefix and suffix extremes of the slice padded with `id` (the identity of
+/// `pick`) by `r` on both sides. `pad`, `g`, `hs`: scratch of `s.len() + 2r`.
+#[allow(clippy::too_many_arguments)]
+fn running_extreme(
+    s: &[f32],
+    out: &mut [f32],
+    r: usize,
+    pick: fn(f32, f32) -> f32,
+    id: f32,
+    pad: &mut [f32],
+    g: &mut [f32],
+    hs: &mut [f32],
+) {
+    let n = s.len();
+    let m = n + 2 * r;
+    let k = 2 * r + 1;
+    pad[..r].fill(id);
+    pad[r..r + n].copy_from_slice(s);
+    pad[r + n..m].fill(id);
+    for b in (0..m).step_by(k) {
+        let e = (b + k).min(m);
+        g[b] = pad[b];
+        for i in b + 1..e {
+            g[i] = pick(g[i - 1], pad[i]);
+        }
+        hs[e - 1] = pad[e - 1];
+        for i in (b..e - 1).rev() {
+            hs[i] = pick(hs[i + 1], pad[i]);
+        }
+    }
+    for (i, o) in out.iter_mut().enumerate() {
+        // window pad[i .. i + k]
+        *o = pick(hs[i], g[i + k - 1]);
+    }
+}
+
+/// The transpose of a row-major `w x h` grid (`h x w` out), in 32 x 32 tiles, tile rows in
+/// parallel.
+fn transpose(v: &[f32], w: usize, h: usize) -> Vec<f32> {
+    const T: usize = 32;
+    let mut out = vec![0.0f32; w * h];
+    // output rows (source columns) in bands of T, one task each
+    out.par_chunks_mut((T * h).max(1))
+        .enumerate()
+        .for_each(|(bx, band)| {
+            let x0 = bx * T;
+            let x1 = (x0 + T).min(w);
+            for y0 in (0..h).step_by(T) {
+                let y1 = (y0 + T).min(h);
+                for x in x0..x1 {
+                    let row = &mut band[(x - x0) * h..(x - x0 + 1) * h];
+                    for y in y0..y1 {
+                        row[y] = v[y * w + x];
+                    }
+                }
+            }
+        });
+    out
 }
 
 /// Rolls a grid image by an integer shift (circular).
@@ -1293,11 +1374,15 @@ fn solve_full(
             final_change = rel_change(&e, &fill);
         }
         let s = scales[c];
-        let plane = Plane::from_fn(w, h, |x, y| {
-            let gx = (x as isize - fwin.x0) as usize;
+        let mut data = vec![0.0f32; w * h];
+        data.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
             let gy = (y as isize - fwin.y0) as usize;
-            (e[gy * fwin.gw + gx] * s).max(0.0)
+            for (x, o) in row.iter_mut().enumerate() {
+                let gx = (x as isize - fwin.x0) as usize;
+                *o = (e[gy * fwin.gw + gx] * s).max(0.0);
+            }
         });
+        let plane = Plane::from_vec(w, h, data);
         // the solve's grids are no longer needed (lower peak memory for the clamp)
         drop(sys);
         drop((obs, omega, mu, fill, e));
@@ -1486,6 +1571,37 @@ fn paper_method(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn window_extremes_match_the_naive_windows() {
+        let (w, h) = (37usize, 23usize);
+        let mut state = 7u64;
+        let p = Plane::from_fn(w, h, |_, _| {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 40) as f32
+        });
+        for r in [0usize, 1, 3, 15, 40] {
+            let (lo, hi) = window_extremes(&p, r);
+            for y in 0..h {
+                for x in 0..w {
+                    let (mut a, mut b) = (f32::INFINITY, f32::NEG_INFINITY);
+                    for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                        for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+                            a = a.min(p.get(xx, yy));
+                            b = b.max(p.get(xx, yy));
+                        }
+                    }
+                    assert_eq!(
+                        (lo[y * w + x], hi[y * w + x]),
+                        (a, b),
+                        "r {r} at ({x}, {y})"
+                    );
+                }
+            }
+        }
+    }
 
     /// The sparse prior's reweighting keeps flat noise under the quadratic prior (factor
     /// near 1) and releases a step edge (factor far below 1); the quadratic exponent changes
