@@ -128,9 +128,14 @@ pub struct DeblurParams {
     /// Conjugate-gradient iterations of each kernel solve, 1..=500. Default 100.
     pub kernel_iterations: usize,
     /// Tikhonov weight on kernel taps relative to the data energy per tap (dimensionless,
-    /// >= 0). Default 1e-3.
+    /// >= 0). Default 1e-2 (with `kernel_threshold` 0.1; measured on the fifteen dev
+    /// brackets: camera3 mean PSNR-mu 25.04 -> 25.38 dB and levin5 25.52 -> 25.51 against
+    /// 1e-3 with 0.05; 1e-4 is worse, 3e-3 with 0.1 gives 25.33 / 25.06).
     pub kernel_regularisation: f64,
-    /// Kernel taps below this fraction of the largest are dropped, `[0, 1)`. Default 0.05.
+    /// Kernel taps below this fraction of the largest are dropped, `[0, 1)`. Default 0.1
+    /// (0.05 and 0.02 keep more of the noise the least squares fit puts in the tails: the
+    /// longest frames' kernels of memorial-camera3 reach NCC 0.82 against the truth at 0.1,
+    /// 0.77 at 0.05; 0.15 loses 0.6 dB on levin5).
     pub kernel_threshold: f64,
     /// A kernel estimate replaces the delta only if it leaves less than this fraction of the
     /// delta's data residual (gradient domain, on the crop), `(0, 1]`; 1 disables the test.
@@ -179,12 +184,13 @@ pub struct DeblurParams {
     /// says so) when its low frequencies moved more than this from the merge's, in stops
     /// (see [`low_frequency_change`]); deconvolution preserves local means, so a larger
     /// change means the kernels or the solve went wrong. `> 0`; default 0.12, calibrated on
-    /// the fifteen dev evaluation brackets (natural images, 32-pixel blocks): the four
-    /// results that gain 0.2-4.7 dB score 0.053-0.103, those that lose 1.8-12.7 dB (one a
-    /// tripod bracket where spurious kernels were found) 0.141-0.38; a thin margin, and a
-    /// heuristic: StillLife-levin5, +0.7 dB, scores 0.20 and is rejected, and on the synthetic
-    /// blocky scene of tests/deblur.rs (edges of 100:1 contrast) a result that gains 10 dB
-    /// scores about 0.36.
+    /// the fifteen dev evaluation brackets (natural images, 32-pixel blocks). With the
+    /// present defaults the four results that gain 2.2-5.0 dB score 0.050-0.080, the four
+    /// that would lose 1.2-6.6 dB score 0.144-0.32 (earlier, a tripod bracket where spurious
+    /// kernels were found lost 12.7 dB at 0.38); a thin margin, and a heuristic:
+    /// StillLife-levin5, +0.9 dB, scores 0.18 and is rejected (StillLife-camera3, +0.05 dB,
+    /// 0.30), and on the synthetic blocky scene of tests/deblur.rs (edges of 100:1 contrast)
+    /// a result that gains 10 dB scores about 0.36.
     pub max_low_frequency_change: f64,
     /// Seed for any random choice (none at present; kept for reproducible extensions).
     pub seed: u64,
@@ -205,8 +211,8 @@ impl Default for DeblurParams {
             prior_exponent: 0.8,
             prior_edge_scale: 2.0,
             kernel_iterations: 100,
-            kernel_regularisation: 1e-3,
-            kernel_threshold: 0.05,
+            kernel_regularisation: 1e-2,
+            kernel_threshold: 0.1,
             blur_evidence: 0.8,
             min_kernel_radius: 1.5,
             reference_precision: 0.4,
