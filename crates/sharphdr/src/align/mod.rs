@@ -64,6 +64,13 @@ const REFINE_MAX_PIXELS: usize = 600_000;
 const REFINE_SIGMA_FULL: f64 = 3.0;
 /// Smoothing of the coarser refinement levels, level pixels.
 const REFINE_SIGMA_COARSE: f64 = 1.0;
+/// The Gauss-Newton result at the finest refinement level is trusted only when at least this
+/// fraction of the level's pixels is usable (unclipped, not near-black) in both frames;
+/// otherwise the bitmap search goes on to full resolution instead. Measured on the big
+/// evaluation case (a dim candle-lit scene, 36 % of the reference and 54 % of the shortest
+/// frame at codes 0-3): 1-4 % usable, and the refinement drifted 5-6 px and 0.4 degree from
+/// the truth where the full-resolution bitmaps come within 0.3-1.7 px and 0.04 degree.
+const MIN_REFINE_USABLE: f64 = 0.05;
 
 /// Estimates the motion of `moving` against `reference`, both grey code planes in `[0, 255]`
 /// of the same size (see [`Transform`] for the convention).
@@ -232,6 +239,12 @@ pub struct Reference {
     /// Per refinement level `l` (index `l - refine_end`): the smoothed reference and its
     /// smoothed usability mask.
     refine_levels: Vec<(Plane<f32>, Plane<f32>)>,
+    /// The full-resolution plane (cleaned), kept for the bitmap search below `mtb_end` when
+    /// a frame's refinement is not trusted (see [`MIN_REFINE_USABLE`]); empty when the bitmaps
+    /// already reach full resolution.
+    full: Plane<f32>,
+    /// Levels `0..mtb_end` of the reference's pyramid, built from `full` on first use.
+    fine: std::sync::OnceLock<Vec<Plane<f32>>>,
 }
 
 impl Reference {
@@ -291,6 +304,12 @@ impl Reference {
             pyr,
             clip: clip_fractions(reference),
             refine_levels,
+            full: if mtb_end > 0 {
+                reference.map(clean)
+            } else {
+                Plane::new(0, 0)
+            },
+            fine: std::sync::OnceLock::new(),
         })
     }
 
@@ -299,7 +318,7 @@ impl Reference {
     pub fn estimate(&self, moving: &Plane<f32>) -> Result<Transform> {
         self.check_size(moving.width(), moving.height())?;
         let mov_pyr = clean_pyramid(moving, self.levels, self.mtb_end);
-        self.estimate_from(mov_pyr, clip_fractions(moving))
+        self.estimate_from(mov_pyr, clip_fractions(moving), &|| moving.clone())
     }
 
     /// [`Reference::estimate`] of a frame's compact codes (its guide channel): the same
@@ -322,7 +341,7 @@ impl Reference {
         for slot in v.iter_mut().take(self.mtb_end.min(self.levels + 1)) {
             *slot = Plane::new(0, 0);
         }
-        self.estimate_from(v, clip)
+        self.estimate_from(v, clip, &|| moving.guide())
     }
 
     fn check_size(&self, mw: usize, mh: usize) -> Result<()> {
@@ -335,19 +354,81 @@ impl Reference {
         Ok(())
     }
 
-    /// The search and refinement from the moving frame's pyramid (as [`clean_pyramid`]) and
-    /// clipping fractions.
-    fn estimate_from(&self, mov_pyr: Vec<Plane<f32>>, cm: (f64, f64)) -> Result<Transform> {
-        let (w, h) = self.size;
+    /// The search and refinement from the moving frame's pyramid (as [`clean_pyramid`]),
+    /// clipping fractions and (called only where the refinement is not trusted) its
+    /// full-resolution plane.
+    fn estimate_from(
+        &self,
+        mov_pyr: Vec<Plane<f32>>,
+        cm: (f64, f64),
+        moving_full: &dyn Fn() -> Plane<f32>,
+    ) -> Result<Transform> {
         let params = &self.params;
-        let (levels, refine_end, refine_start) = (self.levels, self.refine_end, self.refine_start);
+        let (levels, refine_start) = (self.levels, self.refine_start);
         let ref_pyr = &self.pyr;
 
         // ---- bitmap search, coarse to fine ----
         let quantile = mtb::pair_quantile_of(self.clip, cm);
         let mut t = Transform::default();
         for l in (self.mtb_end..=levels).rev() {
-            let (rp, mp) = (&ref_pyr[l], &mov_pyr[l]);
+            t = self.bitmap_level(&ref_pyr[l], &mov_pyr[l], l, t, quantile, 2);
+        }
+        if !params.subpixel {
+            return Ok(t);
+        }
+
+        // ---- Gauss-Newton refinement, coarse to fine ----
+        let coarse_t = t;
+        let mut trusted = false;
+        if let Some(r) = self.refine_from(&mov_pyr, t) {
+            t = r.0;
+            trusted = r.1 >= MIN_REFINE_USABLE;
+        }
+        // a refinement that wandered far from the bitmap result is not trusted
+        let coarse_px = (1u64 << refine_start) as f64;
+        if (t.dx - coarse_t.dx).abs() > 3.0 * coarse_px
+            || (t.dy - coarse_t.dy).abs() > 3.0 * coarse_px
+            || (t.theta_deg - coarse_t.theta_deg).abs() > 1.0
+            || t.theta_deg.abs() > params.max_rotation_deg + 0.5
+        {
+            trusted = false;
+        }
+        if trusted {
+            return Ok(t);
+        }
+        // too few usable pixels (a dim or mostly clipped pair): the bitmaps, which need no
+        // mid-tones, go on to full resolution from their own estimate
+        drop(mov_pyr);
+        let fine_ref = self
+            .fine
+            .get_or_init(|| clean_pyramid(&self.full, self.mtb_end.saturating_sub(1), 0));
+        let fine_mov = clean_pyramid(&moving_full(), self.mtb_end.saturating_sub(1), 0);
+        let mut t = coarse_t;
+        // the angle is settled above full resolution (half-resolution steps are 0.05 degree
+        // on a 2000x1500 frame): at full resolution only the shift is searched, which spares
+        // four full-size rotations per frame; above it +-1 step suffices, the coarser level's
+        // estimate being within half of its (double) step
+        for l in (0..self.mtb_end).rev() {
+            let steps = if l == 0 { 0 } else { 1 };
+            t = self.bitmap_level(&fine_ref[l], &fine_mov[l], l, t, quantile, steps);
+        }
+        Ok(t)
+    }
+
+    /// One level of the bitmap search: the full search at the coarsest level, else +-1 pixel
+    /// and +-`angle_steps` angle steps around `t` (full-resolution units in and out).
+    fn bitmap_level(
+        &self,
+        rp: &Plane<f32>,
+        mp: &Plane<f32>,
+        l: usize,
+        t: Transform,
+        quantile: f64,
+        angle_steps: i64,
+    ) -> Transform {
+        let params = &self.params;
+        let levels = self.levels;
+        {
             let rm = mtb::Mtb::with_quantile(rp, quantile);
             let radius = 0.5 * ((rp.width().pow(2) + rp.height().pow(2)) as f64).sqrt();
             let step = (1.0 / radius.max(1.0)).to_degrees();
@@ -366,7 +447,7 @@ impl Reference {
                     .collect();
                 (angles, shifts)
             } else {
-                let angles = (-2..=2)
+                let angles = (-angle_steps..=angle_steps)
                     .map(|k| {
                         (t.theta_deg + k as f64 * step)
                             .clamp(-params.max_rotation_deg, params.max_rotation_deg)
@@ -413,17 +494,21 @@ impl Reference {
                     best = r;
                 }
             }
-            t = Transform {
+            Transform {
                 dx: best.1 * scale,
                 dy: best.2 * scale,
                 theta_deg: best.3,
-            };
+            }
         }
-        if !params.subpixel {
-            return Ok(t);
-        }
+    }
 
-        // ---- Gauss-Newton refinement, coarse to fine ----
+    /// The Gauss-Newton refinement from the bitmap estimate `t`, coarse to fine; the result
+    /// and the usable fraction at the finest level, `None` when that level's system failed.
+    fn refine_from(&self, mov_pyr: &[Plane<f32>], t: Transform) -> Option<(Transform, f64)> {
+        let (w, h) = self.size;
+        let (refine_end, refine_start) = (self.refine_end, self.refine_start);
+        let ref_pyr = &self.pyr;
+        let mut t = t;
         // histograms over the overlap only (at the bitmap estimate): a large motion brings new
         // content into the frame, and matching the whole frames would bias the table
         let lut = {
@@ -446,7 +531,7 @@ impl Reference {
             );
             refine::histogram_lut(&ref_overlap, &warped)
         };
-        let coarse_t = t;
+        let mut last = None;
         for l in (refine_end..=refine_start).rev() {
             let scale = (1u64 << l) as f64;
             let sigma = refine_sigma(l, refine_end);
@@ -462,20 +547,12 @@ impl Reference {
             );
             // a quarter of the pixels suffice on large levels (accuracy is limited by the blur)
             let stride = if ref_pyr[l].len() > 250_000 { 2 } else { 1 };
-            if let Some(r) = level.refine(t, 15, stride) {
-                t = r;
+            last = level.refine(t, 15, stride);
+            if let Some(r) = last {
+                t = r.0;
             }
         }
-        // a refinement that wandered far from the bitmap result is not trusted
-        let coarse_px = (1u64 << refine_start) as f64;
-        if (t.dx - coarse_t.dx).abs() > 3.0 * coarse_px
-            || (t.dy - coarse_t.dy).abs() > 3.0 * coarse_px
-            || (t.theta_deg - coarse_t.theta_deg).abs() > 1.0
-            || t.theta_deg.abs() > params.max_rotation_deg + 0.5
-        {
-            t = coarse_t;
-        }
-        Ok(t)
+        last
     }
 }
 
@@ -492,6 +569,55 @@ fn refine_sigma(l: usize, refine_end: usize) -> f64 {
 mod tests {
     use super::*;
     use crate::image::CodeData;
+
+    /// A dim, hard-edged pair (codes 0 or 255 but for thin edges: too few mid-tones for the
+    /// Gauss-Newton refinement) is aligned by the bitmaps at full resolution: an odd shift,
+    /// which the half-resolution bitmaps can only round to +-1 px, comes out exact.
+    #[test]
+    fn dim_pairs_fall_back_to_full_resolution_bitmaps() {
+        let (w, h) = (1200usize, 900usize);
+        // value noise: a pseudo-random value per 24-pixel cell, bilinear between cells (no
+        // period for the search to alias on), then a steep curve
+        let cell = |i: i64, j: i64| {
+            let mut z = (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                ^ (j as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+            z ^= z >> 29;
+            z = z.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z ^= z >> 32;
+            (z % 1000) as f64 / 1000.0 - 0.5
+        };
+        let scene = |x: f64, y: f64| {
+            let (u, v) = (x / 24.0, y / 24.0);
+            let (i, j) = (u.floor() as i64, v.floor() as i64);
+            let (fu, fv) = (u - i as f64, v - j as f64);
+            let n = cell(i, j) * (1.0 - fu) * (1.0 - fv)
+                + cell(i + 1, j) * fu * (1.0 - fv)
+                + cell(i, j + 1) * (1.0 - fu) * fv
+                + cell(i + 1, j + 1) * fu * fv;
+            (255.0 * (0.5 + 20.0 * n)).clamp(0.0, 255.0) as f32
+        };
+        let (dx, dy) = (7.0, -5.0);
+        let mk = |ox: f64, oy: f64| {
+            Plane::from_vec(
+                w,
+                h,
+                (0..w * h)
+                    .map(|i| scene((i % w) as f64 + ox, (i / w) as f64 + oy))
+                    .collect(),
+            )
+        };
+        let (r, m) = (mk(0.0, 0.0), mk(-dx, -dy));
+        let mid = r.data().iter().filter(|&&v| v > 3.0 && v < 252.0).count();
+        assert!(
+            mid * 10 < w * h,
+            "the scene must be mostly clipped ({mid} mid-tones)"
+        );
+        let t = estimate(&r, &m, &AlignParams::default()).unwrap();
+        assert!(
+            (t.dx - dx).abs() <= 0.5 && (t.dy - dy).abs() <= 0.5 && t.theta_deg.abs() <= 0.05,
+            "{t:?}"
+        );
+    }
 
     /// The estimate from compact codes is the estimate from their guide plane, bit for bit
     /// (8-bit RGB and 16-bit grey, odd sizes), the half level and clipping fractions too.

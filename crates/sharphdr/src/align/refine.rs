@@ -234,17 +234,20 @@ impl Level {
         }
     }
 
-    /// Gauss-Newton iterations from `t` (full-resolution units). Returns the refined motion, or
-    /// `None` when too few pixels are usable or the system is singular.
+    /// Gauss-Newton iterations from `t` (full-resolution units). Returns the refined motion and
+    /// the fraction of the sampled pixels that took part in the last iteration (usable in both
+    /// planes), or `None` when too few pixels are usable or the system is singular.
     ///
     /// Every `stride`-th row and column of the reference takes part (1: all).
-    pub fn refine(&self, t: Transform, max_iter: usize, stride: usize) -> Option<Transform> {
+    pub fn refine(&self, t: Transform, max_iter: usize, stride: usize) -> Option<(Transform, f64)> {
         let stride = stride.max(1);
         let (w, h) = (self.reference.width(), self.reference.height());
         if w < 8 || h < 8 {
             return None;
         }
         let mut p = [t.dx / self.scale, t.dy / self.scale, t.theta_deg];
+        let sampled = (w.div_ceil(stride) * h.div_ceil(stride)) as f64;
+        let mut used = 0.0;
         for _ in 0..max_iter {
             let (s, c) = p[2].to_radians().sin_cos();
             let (cx, cy) = self.centre;
@@ -313,6 +316,7 @@ impl Level {
             if a[9] < 64.0 {
                 return None;
             }
+            used = a[9] / sampled;
             let m = [[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]];
             let d = solve3(m, [-a[6], -a[7], -a[8]])?;
             // limit a step to 1 level pixel / 0.5 degree (Gauss-Newton far from the optimum)
@@ -327,11 +331,14 @@ impl Level {
                 break;
             }
         }
-        Some(Transform {
-            dx: p[0] * self.scale,
-            dy: p[1] * self.scale,
-            theta_deg: p[2],
-        })
+        Some((
+            Transform {
+                dx: p[0] * self.scale,
+                dy: p[1] * self.scale,
+                theta_deg: p[2],
+            },
+            used,
+        ))
     }
 }
 

@@ -128,7 +128,7 @@ pub struct DeblurParams {
     /// Conjugate-gradient iterations of each kernel solve, 1..=500. Default 100.
     pub kernel_iterations: usize,
     /// Tikhonov weight on kernel taps relative to the data energy per tap (dimensionless,
-    /// >= 0). Default 1e-2 (with `kernel_threshold` 0.1; measured on the fifteen dev
+    /// at least 0). Default 1e-2 (with `kernel_threshold` 0.1; measured on the fifteen dev
     /// brackets: camera3 mean PSNR-mu 25.04 -> 25.38 dB and levin5 25.52 -> 25.51 against
     /// 1e-3 with 0.05; 1e-4 is worse, 3e-3 with 0.1 gives 25.33 / 25.06).
     pub kernel_regularisation: f64,
