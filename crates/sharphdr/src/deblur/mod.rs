@@ -972,6 +972,18 @@ fn rel_change(a: &[f32], b: &[f32]) -> f64 {
     (num / den.max(1e-300)).sqrt()
 }
 
+/// [`rel_change`] over the pixels where `mask > 0`.
+fn rel_change_where(a: &[f32], b: &[f32], mask: &[f32]) -> f64 {
+    let (mut num, mut den) = (0.0f64, 0.0f64);
+    for ((&x, &y), &m) in a.iter().zip(b).zip(mask) {
+        if m > 0.0 {
+            num += ((x - y) as f64).powi(2);
+            den += (x as f64).powi(2);
+        }
+    }
+    (num / den.max(1e-300)).sqrt()
+}
+
 fn kernel_rel_change(a: &Kernel, b: &Kernel) -> f64 {
     let rms: f64 =
         (a.data().iter().map(|&v| (v as f64).powi(2)).sum::<f64>() / a.data().len() as f64).sqrt();
@@ -981,20 +993,53 @@ fn kernel_rel_change(a: &Kernel, b: &Kernel) -> f64 {
 // ---------------------------------------------------------------------------------------
 // Method::Default
 
+/// The precision below which (relative to the median of the positive precisions) a pixel
+/// counts as unmeasured for the prior's weight and the pull towards the merge, in the loop
+/// on the crop (see [`prior_terms`]).
+const MEASURED_PRECISION: f32 = 1e-2;
+
 /// The latent system's auxiliary terms on a window: prior weights `Omega` (the data precision
-/// `sum_i W_i`; where it is 0, the mean of the measured pixels within the kernel radius) and the weak pull towards the
-/// merge where nothing is measured.
-fn prior_terms(obs: &Observations, gw: usize, gh: usize, r: usize) -> ([Vec<f32>; 2], Vec<f32>) {
+/// `sum_i W_i`; where a pixel is unmeasured, under `measured_precision` times the median
+/// precision, the mean of the measured pixels within the kernel radius) and the weak pull
+/// towards the merge where nothing is measured.
+fn prior_terms(
+    obs: &Observations,
+    gw: usize,
+    gh: usize,
+    r: usize,
+    measured_precision: f32,
+) -> ([Vec<f32>; 2], Vec<f32>) {
     let mut p = vec![0.0f32; gw * gh];
     for wi in &obs.w {
         for (a, &b) in p.iter_mut().zip(wi) {
             *a += b;
         }
     }
+    // a pixel counts as measured when its precision is at least MEASURED_PRECISION of the
+    // median: the hat weights of nearly clipped codes reach 1e-9 of it, and a pixel held by so
+    // little data and a prior of the same weight is all but free (on memorial-camera3 a few
+    // dozen such crop pixels ran off to 1e4 times the image's range in 25 CG steps, and the
+    // kernels were fitted to that). The loop on the crop uses MEASURED_PRECISION; the final
+    // solve keeps every positive precision as measured (0), where the result is clamped to
+    // the merge's local range anyway. Measured on the dev brackets, mean PSNR-mu: camera3
+    // 25.41 -> 25.55 dB (memorial-camera3 28.27 -> 28.97), levin5 25.53 -> 25.53; with the
+    // floor in the final solve too, 25.54 / 25.52 and the synthetic bracket of tests/deblur.rs
+    // 31.6 -> 28.3 dB (crop only: 31.1); a floor of 1e-3 gave 25.57 / 24.89.
+    let floor = {
+        let mut pos: Vec<f32> = p.iter().copied().filter(|&v| v > 0.0).collect();
+        if pos.is_empty() {
+            0.0
+        } else {
+            let mid = pos.len() / 2;
+            let (_, m, _) = pos.select_nth_unstable_by(mid, f32::total_cmp);
+            *m * measured_precision
+        }
+    };
+    let measured = |v: f32| v > 0.0 && v >= floor;
     // where nothing is measured, the mean precision of the measured pixels nearby (a box
     // blur of the precision itself would spread the huge weights of dark pixels into bright
     // neighbours and over-smooth them)
-    let ind: Vec<f32> = p.iter().map(|&v| (v > 0.0) as u8 as f32).collect();
+    let ind: Vec<f32> = p.iter().map(|&v| measured(v) as u8 as f32).collect();
     let (bp, bi) = (
         box_blur(&p, gw, gh, r.max(1)),
         box_blur(&ind, gw, gh, r.max(1)),
@@ -1003,7 +1048,7 @@ fn prior_terms(obs: &Observations, gw: usize, gh: usize, r: usize) -> ([Vec<f32>
         .iter()
         .zip(bp.iter().zip(&bi))
         .map(|(&v, (&s, &c))| {
-            if v > 0.0 {
+            if measured(v) {
                 v
             } else if c > 1e-3 {
                 (s / c).max(0.02)
@@ -1024,7 +1069,7 @@ fn prior_terms(obs: &Observations, gw: usize, gh: usize, r: usize) -> ([Vec<f32>
     // clipped, or the padding), nothing elsewhere
     let mu: Vec<f32> = p
         .iter()
-        .map(|&v| if v > 0.0 { 0.0 } else { 1e-3 })
+        .map(|&v| if measured(v) { 0.0 } else { 1e-3 })
         .collect();
     ([ox, oy], mu)
 }
@@ -1072,7 +1117,7 @@ fn default_method(
         inside,
     };
     let (gw, gh) = (crop.win.gw, crop.win.gh);
-    let (omega, mu) = prior_terms(&crop.obs, gw, gh, r);
+    let (omega, mu) = prior_terms(&crop.obs, gw, gh, r, MEASURED_PRECISION);
     let fill = crop.win.gather_clamped(w, h, |x, y| {
         input.initial.channels[gc].get(x, y) / scales[gc]
     });
@@ -1221,7 +1266,9 @@ fn default_method(
             .zip(&old_kernels)
             .map(|(a, b)| kernel_rel_change(a, b))
             .fold(0.0, f64::max);
-        let radiance_change = rel_change(&e, &e_old);
+        // over the image pixels only: the padding around the crop is unobserved, and there
+        // the solution is free to drift (it made this measure 0.9-590 on converged dev runs)
+        let radiance_change = rel_change_where(&e, &e_old, &crop.inside);
         records.push(IterationRecord {
             energy,
             kernel_change,
@@ -1326,7 +1373,7 @@ fn solve_full(
     for c in order {
         let scale = scales[c];
         let (obs, _) = observations(input, tables, c, scale, &fwin, None);
-        let (mut omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r);
+        let (mut omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r, 0.0);
         let fill =
             fwin.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y) / scales[c]);
         let mut e = fill.clone();
@@ -1612,6 +1659,34 @@ mod tests {
     /// The sparse prior's reweighting keeps flat noise under the quadratic prior (factor
     /// near 1) and releases a step edge (factor far below 1); the quadratic exponent changes
     /// nothing.
+    /// A pixel measured with a precision far below the median (a nearly clipped code) is
+    /// treated as unmeasured: its prior weight comes from its measured neighbours and it is
+    /// pulled towards the merge, so the latent solve cannot run off there.
+    #[test]
+    fn barely_measured_pixels_get_the_prior_and_the_pull() {
+        let (gw, gh) = (16, 16);
+        let mut w = vec![1.0f32; gw * gh];
+        let (tiny, zero, normal) = (5 * gw + 5, 9 * gw + 9, 12 * gw + 3);
+        w[tiny] = 1e-9;
+        w[zero] = 0.0;
+        let obs = Observations {
+            b: vec![vec![0.5; gw * gh]],
+            w: vec![w],
+        };
+        let ([ox, oy], mu) = prior_terms(&obs, gw, gh, 2, MEASURED_PRECISION);
+        for i in [tiny, zero] {
+            assert!(mu[i] > 0.0, "pixel {i}: no pull");
+            assert!(
+                ox[i] > 0.5 && oy[i] > 0.5,
+                "pixel {i}: prior {} {}",
+                ox[i],
+                oy[i]
+            );
+        }
+        assert_eq!(mu[normal], 0.0);
+        assert_eq!((ox[normal], oy[normal]), (1.0, 1.0));
+    }
+
     #[test]
     fn reweighting_releases_edges_and_keeps_flat_noise() {
         let (gw, gh) = (64usize, 32usize);
