@@ -261,12 +261,12 @@ fn end_to_end_sharpens_a_blurred_bracket() {
         eprintln!("  kernel {i}: ncc {ncc:.3} centroid {:?}", k.centroid());
         nccs.push(ncc);
     }
-    // measured 0.99 / 0.99 / 0.95 for frames 1-3 (Levin 5, 3, 2); 0.85 leaves room for
+    // measured 0.98 / 0.98 / 0.93 for frames 1-3 (Levin 5, 3, 2); 0.85 leaves room for
     // seeds and rounding but fails any estimate that drifted towards the delta (NCC 0.42-0.47)
     for (i, &ncc) in nccs.iter().enumerate().take(4).skip(1) {
         assert!(ncc >= 0.85, "frame {i} kernel ncc {ncc}");
     }
-    // measured: merge 21.9 dB / 1.00 stops, deblurred 31.6 dB / 0.33 stops (the non-blind
+    // measured: merge 21.9 dB / 1.00 stops, deblurred 31.1 dB / 0.35 stops (the non-blind
     // solve with the true kernels reaches 32.3 dB); +5 dB and -0.2 stops are well clear of
     // noise (seeded) and fail if any kernel or the latent step regresses materially
     assert!(l1 < l0 - 0.2, "log2 rmse {l1} vs merge {l0}");
@@ -274,11 +274,11 @@ fn end_to_end_sharpens_a_blurred_bracket() {
 }
 
 /// Issue 3's kernel target on the longest frame (NCC >= 0.8): not met yet. The longest frame
-/// is half white-clipped here and its estimate stays poor (NCC 0.50 with the present kernel
-/// threshold 0.1 and regularisation 1e-2; 0.63 with 0.05 and 1e-3, which do worse on the dev
-/// brackets).
+/// is half white-clipped here and its estimate stays short of it (NCC 0.73; 0.50 before the
+/// loop treated barely measured pixels as unmeasured, 0.63 with the earlier kernel threshold
+/// 0.05 and regularisation 1e-3, which do worse on the dev brackets).
 #[test]
-#[ignore = "known failure: longest-frame kernel NCC 0.50 < 0.8"]
+#[ignore = "known failure: longest-frame kernel NCC 0.73 < 0.8"]
 fn longest_frame_kernel_is_recovered() {
     let kernels = vec![Kernel::delta(1), levin(5), levin(3), levin(2), levin(1)];
     let sim = simulate(kernels, true, 2);
