@@ -51,7 +51,7 @@ impl Settings {
         let mut s = Settings {
             stages: Stages {
                 align: true,
-                // Opt-in while the joint deblurring costs about 18x OpenCV's classic pipeline and
+                // Opt-in while the joint deblurring costs about 17x OpenCV's classic pipeline and
                 // helps only where its kernels come out right (issue 3): `--method
                 // default|paper` turns it on.
                 deblur: false,
