@@ -243,7 +243,8 @@ pub struct Reference {
     /// a frame's refinement is not trusted (see [`MIN_REFINE_USABLE`]); empty when the bitmaps
     /// already reach full resolution.
     full: Plane<f32>,
-    /// Levels `0..mtb_end` of the reference's pyramid, built from `full` on first use.
+    /// Levels `1..mtb_end` of the reference's pyramid (level 0 is `full`), built on first
+    /// use.
     fine: std::sync::OnceLock<Vec<Plane<f32>>>,
 }
 
@@ -399,10 +400,27 @@ impl Reference {
         // too few usable pixels (a dim or mostly clipped pair): the bitmaps, which need no
         // mid-tones, go on to full resolution from their own estimate
         drop(mov_pyr);
-        let fine_ref = self
-            .fine
-            .get_or_init(|| clean_pyramid(&self.full, self.mtb_end.saturating_sub(1), 0));
-        let fine_mov = clean_pyramid(&moving_full(), self.mtb_end.saturating_sub(1), 0);
+        let below = |full: &Plane<f32>| -> Vec<Plane<f32>> {
+            let mut v: Vec<Plane<f32>> = Vec::with_capacity(self.mtb_end.saturating_sub(1));
+            for _ in 1..self.mtb_end {
+                let next = mtb::downsample(v.last().unwrap_or(full));
+                v.push(next);
+            }
+            v
+        };
+        let fine_ref = self.fine.get_or_init(|| below(&self.full));
+        let mut mov_full = moving_full();
+        for v in mov_full.data_mut() {
+            *v = clean(*v);
+        }
+        let fine_mov = below(&mov_full);
+        let level = |l: usize| {
+            if l == 0 {
+                (&self.full, &mov_full)
+            } else {
+                (&fine_ref[l - 1], &fine_mov[l - 1])
+            }
+        };
         let mut t = coarse_t;
         // the angle is settled above full resolution (half-resolution steps are 0.05 degree
         // on a 2000x1500 frame): at full resolution only the shift is searched, which spares
@@ -410,7 +428,8 @@ impl Reference {
         // estimate being within half of its (double) step
         for l in (0..self.mtb_end).rev() {
             let steps = if l == 0 { 0 } else { 1 };
-            t = self.bitmap_level(&fine_ref[l], &fine_mov[l], l, t, quantile, steps);
+            let (rp, mp) = level(l);
+            t = self.bitmap_level(rp, mp, l, t, quantile, steps);
         }
         Ok(t)
     }
@@ -428,77 +447,73 @@ impl Reference {
     ) -> Transform {
         let params = &self.params;
         let levels = self.levels;
-        {
-            let rm = mtb::Mtb::with_quantile(rp, quantile);
-            let radius = 0.5 * ((rp.width().pow(2) + rp.height().pow(2)) as f64).sqrt();
-            let step = (1.0 / radius.max(1.0)).to_degrees();
-            let scale = (1u64 << l) as f64;
-            let (angles, shifts): (Vec<f64>, Vec<(i64, i64)>) = if l == levels {
-                let n = (params.max_rotation_deg / step).ceil() as i64;
-                let angles = (-n..=n)
-                    .map(|k| {
-                        (k as f64 * step).clamp(-params.max_rotation_deg, params.max_rotation_deg)
-                    })
-                    .collect();
-                let r = (params.max_shift_px as f64 / scale).ceil() as i64 + 1;
-                let r = r.min(rp.width().max(rp.height()) as i64 / 2);
-                let shifts = (-r..=r)
-                    .flat_map(|y| (-r..=r).map(move |x| (x, y)))
-                    .collect();
-                (angles, shifts)
-            } else {
-                let angles = (-angle_steps..=angle_steps)
-                    .map(|k| {
-                        (t.theta_deg + k as f64 * step)
-                            .clamp(-params.max_rotation_deg, params.max_rotation_deg)
-                    })
-                    .collect();
-                let shifts = (-1..=1)
-                    .flat_map(|y| (-1..=1).map(move |x| (x, y)))
-                    .collect();
-                (angles, shifts)
-            };
-            // for each angle: the moving level rotated, then the best shift s' of it; the
-            // motion's shift is d = A s' (see mtb::rotate_nearest)
-            let centre_d = (t.dx / scale, t.dy / scale);
-            let results: Vec<(f64, f64, f64, f64)> = angles
-                .par_iter()
-                .map(|&th| {
-                    let rot = mtb::rotate_nearest(mp, th);
-                    let mm = mtb::Mtb::with_quantile(&rot, quantile);
-                    let (s, c) = th.to_radians().sin_cos();
-                    // s' = A^T d
-                    let bx = (c * centre_d.0 - s * centre_d.1).round() as i64;
-                    let by = (s * centre_d.0 + c * centre_d.1).round() as i64;
-                    let mut best = (f64::INFINITY, 0.0, 0.0);
-                    for &(ox, oy) in &shifts {
-                        let (sx, sy) = (bx + ox, by + oy);
-                        let (d, n) = mtb::xor_cost(&rm, &mm, sx, sy);
-                        // too little overlap: not a candidate
-                        let cost = if n < (rp.len() as u64 / 20).max(16) {
-                            f64::INFINITY
-                        } else {
-                            d as f64 / n as f64
-                        };
-                        if cost < best.0 {
-                            best = (cost, sx as f64, sy as f64);
-                        }
-                    }
-                    let (sx, sy) = (best.1, best.2);
-                    (best.0, c * sx + s * sy, -s * sx + c * sy, th)
+        let rm = mtb::Mtb::with_quantile(rp, quantile);
+        let radius = 0.5 * ((rp.width().pow(2) + rp.height().pow(2)) as f64).sqrt();
+        let step = (1.0 / radius.max(1.0)).to_degrees();
+        let scale = (1u64 << l) as f64;
+        let (angles, shifts): (Vec<f64>, Vec<(i64, i64)>) = if l == levels {
+            let n = (params.max_rotation_deg / step).ceil() as i64;
+            let angles = (-n..=n)
+                .map(|k| (k as f64 * step).clamp(-params.max_rotation_deg, params.max_rotation_deg))
+                .collect();
+            let r = (params.max_shift_px as f64 / scale).ceil() as i64 + 1;
+            let r = r.min(rp.width().max(rp.height()) as i64 / 2);
+            let shifts = (-r..=r)
+                .flat_map(|y| (-r..=r).map(move |x| (x, y)))
+                .collect();
+            (angles, shifts)
+        } else {
+            let angles = (-angle_steps..=angle_steps)
+                .map(|k| {
+                    (t.theta_deg + k as f64 * step)
+                        .clamp(-params.max_rotation_deg, params.max_rotation_deg)
                 })
                 .collect();
-            let mut best = (f64::INFINITY, centre_d.0, centre_d.1, t.theta_deg);
-            for r in results {
-                if r.0 < best.0 {
-                    best = r;
+            let shifts = (-1..=1)
+                .flat_map(|y| (-1..=1).map(move |x| (x, y)))
+                .collect();
+            (angles, shifts)
+        };
+        // for each angle: the moving level rotated, then the best shift s' of it; the
+        // motion's shift is d = A s' (see mtb::rotate_nearest)
+        let centre_d = (t.dx / scale, t.dy / scale);
+        let results: Vec<(f64, f64, f64, f64)> = angles
+            .par_iter()
+            .map(|&th| {
+                let rot = mtb::rotate_nearest(mp, th);
+                let mm = mtb::Mtb::with_quantile(&rot, quantile);
+                let (s, c) = th.to_radians().sin_cos();
+                // s' = A^T d
+                let bx = (c * centre_d.0 - s * centre_d.1).round() as i64;
+                let by = (s * centre_d.0 + c * centre_d.1).round() as i64;
+                let mut best = (f64::INFINITY, 0.0, 0.0);
+                for &(ox, oy) in &shifts {
+                    let (sx, sy) = (bx + ox, by + oy);
+                    let (d, n) = mtb::xor_cost(&rm, &mm, sx, sy);
+                    // too little overlap: not a candidate
+                    let cost = if n < (rp.len() as u64 / 20).max(16) {
+                        f64::INFINITY
+                    } else {
+                        d as f64 / n as f64
+                    };
+                    if cost < best.0 {
+                        best = (cost, sx as f64, sy as f64);
+                    }
                 }
+                let (sx, sy) = (best.1, best.2);
+                (best.0, c * sx + s * sy, -s * sx + c * sy, th)
+            })
+            .collect();
+        let mut best = (f64::INFINITY, centre_d.0, centre_d.1, t.theta_deg);
+        for r in results {
+            if r.0 < best.0 {
+                best = r;
             }
-            Transform {
-                dx: best.1 * scale,
-                dy: best.2 * scale,
-                theta_deg: best.3,
-            }
+        }
+        Transform {
+            dx: best.1 * scale,
+            dy: best.2 * scale,
+            theta_deg: best.3,
         }
     }
 

@@ -1025,7 +1025,9 @@ fn prior_terms(
     // 25.41 -> 25.55 dB (memorial-camera3 28.27 -> 28.97), levin5 25.53 -> 25.53; with the
     // floor in the final solve too, 25.54 / 25.52 and the synthetic bracket of tests/deblur.rs
     // 31.6 -> 28.3 dB (crop only: 31.1); a floor of 1e-3 gave 25.57 / 24.89.
-    let floor = {
+    let floor = if measured_precision <= 0.0 {
+        0.0
+    } else {
         let mut pos: Vec<f32> = p.iter().copied().filter(|&v| v > 0.0).collect();
         if pos.is_empty() {
             0.0
@@ -1656,9 +1658,6 @@ mod tests {
         }
     }
 
-    /// The sparse prior's reweighting keeps flat noise under the quadratic prior (factor
-    /// near 1) and releases a step edge (factor far below 1); the quadratic exponent changes
-    /// nothing.
     /// A pixel measured with a precision far below the median (a nearly clipped code) is
     /// treated as unmeasured: its prior weight comes from its measured neighbours and it is
     /// pulled towards the merge, so the latent solve cannot run off there.
@@ -1687,6 +1686,9 @@ mod tests {
         assert_eq!((ox[normal], oy[normal]), (1.0, 1.0));
     }
 
+    /// The sparse prior's reweighting keeps flat noise under the quadratic prior (factor
+    /// near 1) and releases a step edge (factor far below 1); the quadratic exponent changes
+    /// nothing.
     #[test]
     fn reweighting_releases_edges_and_keeps_flat_noise() {
         let (gw, gh) = (64usize, 32usize);
