@@ -61,6 +61,8 @@ def run(case, binary, extra, tag, truth_align=False):
             ks.append((ncc(np.array(e["taps"]).reshape(e["size"], e["size"]), tk), tk.shape[0]))
     rep = json.load(open(os.path.join(out, "rep.json")))
     s["lfc"] = (rep.get("deblur") or {}).get("low_frequency_change_stops")
+    s["clfc"] = (rep.get("deblur") or {}).get("crop_low_frequency_change_stops")
+    s["curve"] = score.curve_error(os.path.join(out, "r.csv"), truth)
     return s, dt, ks, out
 
 
@@ -77,12 +79,12 @@ def main():
         if not a.no_base:
             b = run(case, a.bin, ["--no-deblur"], "base", a.truth_align)
             if b:
-                print(f"{name:28s} nodeblur psnr {b[0]['psnr_mu']:.2f} ssim {b[0]['ssim_mu']:.3f} log2 {b[0]['log2_rmse']:.3f} {b[1]:.1f}s")
+                print(f"{name:28s} nodeblur psnr {b[0]['psnr_mu']:.2f} ssim {b[0]['ssim_mu']:.3f} log2 {b[0]['log2_rmse']:.3f} curve {b[0]['curve']:.4f} {b[1]:.1f}s")
         r = run(case, a.bin, a.extra.split(), "deblur", a.truth_align)
         if r:
             s, dt, ks, out = r
             kt = " ".join(f"{n:.2f}/{sz}" for n, sz in ks)
-            print(f"{name:28s} deblur   lfc {s['lfc']} psnr {s['psnr_mu']:.2f} ssim {s['ssim_mu']:.3f} log2 {s['log2_rmse']:.3f} {dt:.1f}s  ncc {kt}  ({out})", flush=True)
+            print(f"{name:28s} deblur   lfc {s['lfc']} clfc {s['clfc']} psnr {s['psnr_mu']:.2f} ssim {s['ssim_mu']:.3f} log2 {s['log2_rmse']:.3f} curve {s['curve']:.4f} {dt:.1f}s  ncc {kt}  ({out})", flush=True)
 
 
 if __name__ == "__main__":

@@ -64,13 +64,14 @@ pub struct Args {
         value_name = "METHOD"
     )]
     pub exr_compression: ExrCompressionArg,
-    /// Keep the classic (non-deblurred) result (the default at present; overrides --method).
+    /// Keep the classic (non-deblurred) result: skip the joint deblurring, the default
+    /// (overrides --method; about 20x faster).
     #[arg(long = "no-deblur")]
     pub no_deblur: bool,
-    /// Run the joint deblurring (opt-in: it costs 10-30x the classic merge; where its result
-    /// strays from the merge, the merge is kept with a warning) with this method: `default` (weighted, gradient-domain) or `paper`
-    /// (Lu et al. 2009 as written, for reference; also sets deblur.max_iterations to 12).
-    /// Without it the result is the classic merge.
+    /// The joint deblurring's method (deblurring is on by default; it costs 10-30x the
+    /// classic merge; where its result strays from the merge, the merge is kept with a
+    /// warning): `default` (weighted, gradient-domain; the default) or `paper` (Lu et al.
+    /// 2009 as written, for reference; also sets deblur.max_iterations to 12).
     #[arg(long, value_enum)]
     pub method: Option<MethodArg>,
     /// Side of the blur kernels in pixels (odd, 3..=101, smaller than the image). Default 31
@@ -548,6 +549,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
                     "iterations": rec.iterations,
                     "low_frequency_change_stops": rec.deblur_check.map(|c| c.0),
                     "rejected": rec.deblur_check.map(|c| c.1),
+                    "response_change_stops": rec.response_change,
+                    "crop_low_frequency_change_stops": rec.crop_low_frequency_change,
                     "kernel_centroids": rec.kernels.iter().map(|k| k.centroid()).collect::<Vec<_>>(),
                 })
             },

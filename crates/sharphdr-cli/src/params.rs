@@ -17,8 +17,8 @@ use std::path::{Path, PathBuf};
 pub struct Stages {
     /// Align the frames (false for tripod brackets). Default true.
     pub align: bool,
-    /// Run the joint deblurring after the merge (false: the classic result). Default false
-    /// (experimental; `--method` turns it on).
+    /// Run the joint deblurring after the merge (false: the classic result). Default true
+    /// (`--no-deblur` turns it off).
     pub deblur: bool,
 }
 
@@ -51,10 +51,10 @@ impl Settings {
         let mut s = Settings {
             stages: Stages {
                 align: true,
-                // Opt-in while the joint deblurring costs about 17x OpenCV's classic pipeline and
-                // helps only where its kernels come out right (issue 3): `--method
-                // default|paper` turns it on.
-                deblur: false,
+                // The joint deblurring is the default (issue 3): it beats the classic merge on
+                // the blurred dev sets and leaves the tripod set unchanged; where its result
+                // strays from the merge, the guard keeps the merge. `--no-deblur` turns it off.
+                deblur: true,
             },
             align: AlignParams::default(),
             response: ResponseParams::default(),
@@ -67,7 +67,7 @@ impl Settings {
                 s.deblur.crop_size = 256;
                 s.deblur.latent_iterations = 15;
                 s.deblur.final_iterations = 10;
-                s.deblur.final_colour_iterations = 3;
+                s.deblur.final_colour_iterations = 1;
                 s.deblur.kernel_iterations = 40;
                 s.response.samples = 500;
             }
@@ -191,7 +191,7 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
         "stages.deblur",
         "bool",
         "true|false",
-        "run the joint deblurring (experimental; --method sets true, --no-deblur false)",
+        "run the joint deblurring (--no-deblur sets false, --method true)",
     ),
     (
         "align.max_shift_px",
@@ -288,6 +288,13 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
         "fraction of the delta kernel's residual",
         "(0, 1]; 1 disables the test",
         "a kernel estimate replaces the delta only if it leaves less residual than this",
+    ),
+    (
+        "deblur.refit_response",
+        "bool",
+        "true|false",
+        "re-fit the response against the deblurred prediction (paper 3.5): every iteration \
+         of the paper method, once after the final solve of the default one",
     ),
     (
         "deblur.min_kernel_radius",

@@ -106,14 +106,14 @@ fn check(extra: &[&str], w: u32, h: u32) {
     let report = String::from_utf8(runs[0][4].1.clone()).unwrap();
     assert_eq!(
         report.contains("\"iterations\""),
-        extra.contains(&"--method"),
+        !extra.contains(&"--no-deblur"),
         "{report}"
     );
 }
 
 #[test]
 fn classic_merge_is_bit_identical_across_threads_and_runs() {
-    check(&[], 96, 64);
+    check(&["--no-deblur"], 96, 64);
 }
 
 #[test]

@@ -87,7 +87,7 @@ fn presets_file_and_flags_layer_in_order() {
     let f = write_bracket(d.path(), &[0.25, 1.0, 4.0], 64, 48);
     let read = |name: &str| std::fs::read_to_string(d.path().join(name)).unwrap();
     // presets alone (--no-deblur keeps it quick; the deblur values are still written)
-    for (preset, iters) in [("fast", 2), ("balanced", 6), ("best", 12)] {
+    for (preset, iters) in [("fast", 2), ("balanced", 4), ("best", 12)] {
         let out = d.path().join(format!("{preset}.exr"));
         ok(&merge(
             &f,
@@ -179,7 +179,8 @@ fn help_documents_every_parameter_with_unit_default_and_range() {
         " [pixels; 0..=1024]",
         "response.smoothness = ",
         " [dimensionless; 0..=1e6]",
-        "stages.deblur = false",
+        "stages.deblur = true",
+        "deblur.refit_response = true",
         "--preset",
     ] {
         assert!(h.contains(needle), "--help lacks {needle:?}:\n{h}");

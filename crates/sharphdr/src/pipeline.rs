@@ -48,6 +48,11 @@ pub struct Reconstruction {
     /// (stops, [`deblur::low_frequency_change`]) and whether it was rejected for it (then
     /// `radiance` is the merge).
     pub deblur_check: Option<(f64, bool)>,
+    /// When deblurring ran: how far its response step moved the curve (RMS over codes and
+    /// channels, stops; 0 when it was not re-fitted or the result was rejected).
+    pub response_change: Option<f64>,
+    /// When deblurring ran: [`deblur::DeblurOutput::crop_low_frequency_change`].
+    pub crop_low_frequency_change: Option<f64>,
     pub response: ResponseCurve,
     /// Per frame (sorted order), its motion against the reference.
     pub alignment: Vec<Transform>,
@@ -279,6 +284,8 @@ pub fn reconstruct_with(
     // ---- deblur ----
     cancel.check()?;
     let mut deblur_check = None;
+    let mut response_change = None;
+    let mut crop_low_frequency_change = None;
     let (radiance, classic, curve, kernels, iterations) = match &params.deblur {
         None => (merged.radiance, None, curve, Vec::new(), Vec::new()),
         Some(dp) => {
@@ -295,7 +302,17 @@ pub fn reconstruct_with(
             let out = deblur::deblur(&input, dp, progress)?;
             timings.push(("deblur", t0.elapsed().as_secs_f64() * 1e3));
             deblur_check = Some((out.low_frequency_change, out.rejected));
-            if out.rejected {
+            response_change = Some(out.response_change);
+            crop_low_frequency_change = Some(out.crop_low_frequency_change);
+            if out.rejected_early {
+                warnings.push(format!(
+                    "deblurring rejected: on the kernel crop its result's low frequencies moved \
+                     {:.3} stops RMS from the merge's (more than 1.5 x the limit \
+                     deblur.max_low_frequency_change = {}; the kernels are likely wrong); the \
+                     classic merge is written instead",
+                    out.low_frequency_change, dp.max_low_frequency_change
+                ));
+            } else if out.rejected {
                 warnings.push(format!(
                     "deblurring rejected: its result's low frequencies moved {:.3} stops RMS from \
                      the merge's (limit deblur.max_low_frequency_change = {}); the classic merge \
@@ -336,6 +353,8 @@ pub fn reconstruct_with(
         kernels,
         iterations,
         deblur_check,
+        response_change,
+        crop_low_frequency_change,
         response: curve,
         alignment,
         trusted: merged.trusted,

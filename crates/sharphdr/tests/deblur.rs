@@ -292,25 +292,45 @@ fn paper_method_runs_and_keeps_the_scale() {
     let kernels = vec![Kernel::delta(1), levin(5), levin(3), levin(2), levin(1)];
     let sim = simulate(kernels, true, 2);
     let (l0, p0) = errors(&sim.merged, &sim.truth, 16);
-    let out = run(&sim, &DeblurParams::paper());
-    let (l1, p1) = errors(&out.radiance, &sim.truth, 16);
-    eprintln!("paper: merge log2 {l0:.4} psnr {p0:.2}; paper log2 {l1:.4} psnr {p1:.2}");
-    assert_eq!(out.iterations.len(), 12);
-    assert!(out
-        .radiance
-        .channels
-        .iter()
-        .all(|c| c.data().iter().all(|v| v.is_finite())));
-    for k in &out.kernels {
-        let s: f32 = k.data().iter().sum();
-        assert!((s - 1.0).abs() < 1e-4 && k.data().iter().all(|&v| v >= 0.0));
-    }
-    // irradiance scaling keeps each channel's mean at the merge's (over the padded grid, so
-    // the image mean agrees to within a few percent)
-    for c in 0..3 {
-        let m = |p: &Plane<f32>| p.data().iter().map(|&v| v as f64).sum::<f64>() / p.len() as f64;
-        let (a, b) = (m(&out.radiance.channels[c]), m(&sim.merged.channels[c]));
-        assert!((a / b - 1.0).abs() < 0.1, "channel {c}: mean {a} vs {b}");
+    let mean = |p: &Plane<f32>| p.data().iter().map(|&v| v as f64).sum::<f64>() / p.len() as f64;
+    for refit in [false, true] {
+        let params = DeblurParams {
+            refit_response: refit,
+            ..DeblurParams::paper()
+        };
+        let out = run(&sim, &params);
+        let (l1, p1) = errors(&out.radiance, &sim.truth, 16);
+        eprintln!("paper (refit {refit}): merge log2 {l0:.4} psnr {p0:.2}; paper log2 {l1:.4} psnr {p1:.2}");
+        assert_eq!(out.iterations.len(), 12);
+        assert!(out
+            .radiance
+            .channels
+            .iter()
+            .all(|c| c.data().iter().all(|v| v.is_finite())));
+        for k in &out.kernels {
+            let s: f32 = k.data().iter().sum();
+            assert!((s - 1.0).abs() < 1e-4 && k.data().iter().all(|&v| v >= 0.0));
+        }
+        let ratios: Vec<f64> = (0..3)
+            .map(|c| mean(&out.radiance.channels[c]) / mean(&sim.merged.channels[c]))
+            .collect();
+        if !refit {
+            // irradiance scaling keeps each channel's mean at the merge's (over the padded
+            // grid, so the image mean agrees to within a few percent)
+            for (c, r) in ratios.iter().enumerate() {
+                assert!((r - 1.0).abs() < 0.1, "channel {c}: mean ratio {r}");
+            }
+            assert!(out.curve == sim.curve);
+        } else {
+            // the re-fitted curve is anchored once at the end (green g(128) = 0) and the
+            // radiance rescaled to it by one global factor: every channel's mean moves by the
+            // same ratio (the colour balance stays the merge's, to a few percent)
+            assert!(out.curve.g[1][128].abs() < 1e-12);
+            for (c, r) in ratios.iter().enumerate() {
+                assert!((r / ratios[1] - 1.0).abs() < 0.1, "channel {c}: {ratios:?}");
+            }
+            assert!(out.curve != sim.curve && out.response_change > 0.0);
+        }
     }
 }
 

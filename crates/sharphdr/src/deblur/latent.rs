@@ -247,9 +247,9 @@ impl WeightedSystem<'_> {
         p
     }
 
-    /// The diagonal of the system matrix: `sum_i (W_i corr K_i^2) + lambda (Omega_x(x) +
-    /// Omega_x(x - 1) + Omega_y(x) + Omega_y(x - w)) + mu`.
-    fn diagonal(&self) -> Vec<f32> {
+    /// The data part of the system matrix's diagonal, `sum_i (W_i corr K_i^2)` (it does not
+    /// depend on the prior, so one computation serves every reweighting of it).
+    pub(crate) fn data_diagonal(&self) -> Vec<f32> {
         let fft = self.fft;
         let (gw, gh) = (fft.width(), fft.height());
         let mut acc = fft.new_spectrum();
@@ -258,44 +258,56 @@ impl WeightedSystem<'_> {
         // K_i's spectrum, computed in space: square the kernel's circular image
         let mut kimg = vec![0.0f32; gw * gh];
         let mut shifted = vec![0.0f32; gw * gh];
+        let mut any = false;
         for i in 0..self.b.len() {
             if let Some((ox, oy)) = self.shift[i] {
                 // W corr K^2 of a single tap at o: W(p + o)
                 let w = self.w[i];
-                for y in 0..gh {
-                    for x in 0..gw {
-                        shifted[y * gw + x] += w[wrap(x, y, ox, oy, gw, gh)];
+                shifted.par_chunks_mut(gw).enumerate().for_each(|(y, row)| {
+                    for (x, v) in row.iter_mut().enumerate() {
+                        *v += w[wrap(x, y, ox, oy, gw, gh)];
                     }
-                }
+                });
                 continue;
             }
             spec.copy_from_slice(self.k[i]);
             fft.inverse(&mut spec, &mut kimg);
-            for v in kimg.iter_mut() {
-                *v *= *v;
-            }
+            kimg.par_iter_mut().for_each(|v| *v *= *v);
             let mut k2 = fft.new_spectrum();
             fft.forward(&kimg, &mut k2);
             fft.forward(self.w[i], &mut spec);
             multiply(&mut spec, &k2, true);
-            for (a, s) in acc.iter_mut().zip(&spec) {
-                *a += s;
-            }
+            acc.par_iter_mut()
+                .zip(spec.par_iter())
+                .for_each(|(a, s)| *a += s);
+            any = true;
         }
         let mut d = vec![0.0f32; gw * gh];
-        fft.inverse(&mut acc, &mut d);
+        if any {
+            fft.inverse(&mut acc, &mut d);
+        }
+        d.par_iter_mut()
+            .zip(shifted.par_iter())
+            .for_each(|(d, &s)| *d = (*d + s).max(0.0));
+        d
+    }
+
+    /// The inverse of the system matrix's diagonal (the Jacobi preconditioner), from its data
+    /// part ([`Self::data_diagonal`]): `1 / (data + lambda (Omega_x(x) + Omega_x(x - 1) +
+    /// Omega_y(x) + Omega_y(x - w)) + mu)`.
+    fn inverse_diagonal(&self, data: &[f32]) -> Vec<f32> {
+        let (gw, gh) = (self.fft.width(), self.fft.height());
         let [ox, oy] = self.omega;
-        for y in 0..gh {
-            for x in 0..gw {
+        let mut d = vec![0.0f32; gw * gh];
+        d.par_chunks_mut(gw).enumerate().for_each(|(y, row)| {
+            for (x, v) in row.iter_mut().enumerate() {
                 let i = y * gw + x;
                 let xl = y * gw + (x + gw - 1) % gw;
                 let yu = ((y + gh - 1) % gh) * gw + x;
-                d[i] = (d[i] + shifted[i]).max(0.0)
-                    + self.lambda * (ox[i] + ox[xl] + oy[i] + oy[yu])
-                    + self.mu[i];
-                d[i] = 1.0 / d[i].max(1e-12);
+                let s = data[i] + self.lambda * (ox[i] + ox[xl] + oy[i] + oy[yu]) + self.mu[i];
+                *v = 1.0 / s.max(1e-12);
             }
-        }
+        });
         d
     }
 
@@ -345,6 +357,39 @@ pub(crate) fn solve_weighted(
     tol: f64,
     precondition: super::Preconditioner,
 ) -> usize {
+    solve_weighted_with(sys, e, iterations, tol, precondition, None)
+}
+
+/// What a solve of a [`WeightedSystem`] computes before iterating that does not depend on
+/// its prior: the right-hand side's data part is fixed by `b`, `W`, `K`, `mu` and `fill`,
+/// the diagonal's by `W` and `K`. Reused across the reweightings of a sparse prior.
+pub(crate) struct Prepared {
+    pub rhs: Vec<f32>,
+    pub data_diagonal: Option<Vec<f32>>,
+}
+
+impl WeightedSystem<'_> {
+    /// The parts of a solve that [`Prepared`] keeps.
+    pub(crate) fn prepare(&self, precondition: super::Preconditioner) -> Prepared {
+        Prepared {
+            data_diagonal: (precondition == super::Preconditioner::Diagonal)
+                .then(|| self.data_diagonal()),
+            rhs: self.rhs(),
+        }
+    }
+}
+
+/// [`solve_weighted`] with the right-hand side and the diagonal's data part given (`prep`,
+/// from [`WeightedSystem::prepare`] on a system with the same data, kernels, `mu` and
+/// `fill`) instead of computed.
+pub(crate) fn solve_weighted_with(
+    sys: &WeightedSystem,
+    e: &mut [f32],
+    iterations: usize,
+    tol: f64,
+    precondition: super::Preconditioner,
+    prep: Option<&Prepared>,
+) -> usize {
     let n = e.len();
     let fft = sys.fft;
     // the preconditioner first: its temporaries are freed before the iteration's vectors
@@ -354,11 +399,15 @@ pub(crate) fn solve_weighted(
         P::Fourier => Some(sys.preconditioner()),
         _ => None,
     };
-    let diag = match precondition {
-        P::Diagonal => Some(sys.diagonal()),
+    let diag = match (precondition, prep.and_then(|p| p.data_diagonal.as_ref())) {
+        (P::Diagonal, Some(d)) => Some(sys.inverse_diagonal(d)),
+        (P::Diagonal, None) => Some(sys.inverse_diagonal(&sys.data_diagonal())),
         _ => None,
     };
-    let mut r = sys.rhs();
+    let mut r = match prep {
+        Some(p) => p.rhs.clone(),
+        None => sys.rhs(),
+    };
     let mut wk = sys.work();
     let mut ae = vec![0.0f32; n];
     sys.apply(e, &mut ae, &mut wk);
@@ -516,7 +565,10 @@ mod tests {
         // values are O(1); f32 FFT rounding ~1e-6, a wrong shift gives O(0.1) differences
         assert!(max_diff(&oa, &ob) < 1e-4, "apply {}", max_diff(&oa, &ob));
         assert!(max_diff(&a.rhs(), &b.rhs()) < 1e-4);
-        let (da, db) = (a.diagonal(), b.diagonal());
+        let (da, db) = (
+            a.inverse_diagonal(&a.data_diagonal()),
+            b.inverse_diagonal(&b.data_diagonal()),
+        );
         let rel = da
             .iter()
             .zip(&db)

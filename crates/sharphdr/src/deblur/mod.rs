@@ -76,9 +76,11 @@ pub struct DeblurParams {
     pub method: Method,
     /// Side of the kernel support in pixels, odd, 3..=101. Default 31 (the paper's 30 px).
     pub kernel_size: usize,
-    /// Cap on outer iterations (kernel step + latent step), 1..=100. Default 6 for
-    /// [`Method::Default`] (it converges in 3-5), the paper uses 10-15 (see
-    /// [`DeblurParams::paper`]).
+    /// Cap on outer iterations (kernel step + latent step), 1..=100. Default 4 for
+    /// [`Method::Default`] (the kernels' change falls to 0.2-0.3 by the third iteration and
+    /// then wanders; on the ten blurred dev evaluation brackets 4 iterations score within
+    /// 0.06 dB PSNR-mu and 0.001 SSIM of 6, each iteration costs 0.6-0.9 s on a 384-px crop),
+    /// the paper uses 10-15 (see [`DeblurParams::paper`]).
     pub max_iterations: usize,
     /// Stop when the relative change of E (L2, on the crop) and the kernels' change (RMS of
     /// taps relative to the RMS of the taps) both fall below this. Dimensionless, > 0.
@@ -105,9 +107,11 @@ pub struct DeblurParams {
     pub final_iterations: usize,
     /// Conjugate-gradient iterations of the final solve of the other channels (red and blue),
     /// 0..=500, started from their merge times the green solution's ratio to the green merge
-    /// (channels share the blur, so that start is close). Default 5: on the four dev brackets
-    /// where deblurring is accepted it scores within -0.001 SSIM and +0.00 to +0.12 dB
-    /// PSNR-mu of 20 steps from the merge (0 steps, the ratio alone, loses up to 0.9 dB).
+    /// (channels share the blur, so that start is close). Default 2: on the ten blurred dev
+    /// evaluation brackets it scores within 0.04 dB PSNR-mu and 0.001 SSIM of 5 steps (each
+    /// step costs about 0.2 s on a 2000x1500 frame); earlier, on the four where deblurring is
+    /// accepted, 5 steps scored within -0.001 SSIM and +0.00 to +0.12 dB of 20 steps from
+    /// the merge, and 0 steps (the ratio alone) lost up to 0.9 dB.
     pub final_colour_iterations: usize,
     /// Exponent `alpha` of the final solve's gradient prior, `(0, 2]`: 2 is the quadratic
     /// (Tikhonov) prior; below 2 the prior is sparse (edge-preserving), by iteratively
@@ -192,7 +196,12 @@ pub struct DeblurParams {
     /// 0.30), and on the synthetic blocky scene of tests/deblur.rs (edges of 100:1 contrast)
     /// a result that gains 10 dB scores about 0.36.
     pub max_low_frequency_change: f64,
-    /// Seed for any random choice (none at present; kept for reproducible extensions).
+    /// Re-fit the response against the deblurred prediction (the paper's third step,
+    /// section 3.5; [`response_step`]): [`Method::Paper`] after every iteration's latent
+    /// step, [`Method::Default`] once, after the final full-resolution solve (its loop runs on
+    /// a crop of the green channel only). Default true.
+    pub refit_response: bool,
+    /// Seed of the response step's sample choice.
     pub seed: u64,
 }
 
@@ -201,13 +210,13 @@ impl Default for DeblurParams {
         DeblurParams {
             method: Method::Default,
             kernel_size: 31,
-            max_iterations: 6,
+            max_iterations: 4,
             tolerance: 0.01,
             prior_weight: 5e-2,
             loop_prior_weight: 1e-5,
             latent_iterations: 25,
             final_iterations: 20,
-            final_colour_iterations: 5,
+            final_colour_iterations: 2,
             prior_exponent: 0.8,
             prior_edge_scale: 2.0,
             kernel_iterations: 100,
@@ -227,6 +236,7 @@ impl Default for DeblurParams {
             paper_beta2: 0.8,
             paper_latent_steps: 10,
             max_low_frequency_change: 0.12,
+            refit_response: true,
             seed: 0,
         }
     }
@@ -397,17 +407,29 @@ pub struct DeblurOutput {
     pub radiance: Image,
     /// One kernel per frame (short to long), shared by all channels.
     pub kernels: Vec<Kernel>,
-    /// The response: the input curve, unchanged (neither method re-fits g yet).
+    /// The response: re-fitted against the deblurred prediction when
+    /// [`DeblurParams::refit_response`] is set (and the result is not rejected), otherwise
+    /// the input curve. `radiance` is on this curve's scale.
     pub curve: ResponseCurve,
+    /// RMS difference between `curve` and the input curve over codes 1..=254 and all
+    /// channels, in stops (log2 exposure); 0 when the curve was not re-fitted.
+    pub response_change: f64,
     /// One record per outer iteration (the final full-resolution solve adds one more for
     /// [`Method::Default`]).
     pub iterations: Vec<IterationRecord>,
     /// [`low_frequency_change`] of the deblurred result against the merge, stops.
     pub low_frequency_change: f64,
+    /// [`Method::Default`]: the same measure on the loop's crop (green), after the loop, of
+    /// its radiance against the merge's; 0 for [`Method::Paper`].
+    pub crop_low_frequency_change: f64,
     /// True when [`Method::Default`]'s result was rejected by
     /// [`DeblurParams::max_low_frequency_change`]: `radiance` is then the merge itself (the
-    /// kernels are still the estimates, for inspection).
+    /// kernels are still the estimates, for inspection). Rejected early, on the crop, when
+    /// `crop_low_frequency_change` exceeds 1.5 times the limit (the full-resolution solve is
+    /// then skipped and `low_frequency_change` is the crop's).
     pub rejected: bool,
+    /// True when the rejection came from the crop, before the full-resolution solve.
+    pub rejected_early: bool,
 }
 
 /// Estimates kernels and the sharp radiance from an aligned bracket (see the module docs).
@@ -424,18 +446,31 @@ pub fn deblur(
         stage: Stage::Deblur,
         total: params.max_iterations,
     });
-    let mut out = match params.method {
+    let (mut out, offset) = match params.method {
         Method::Default => default_method(input, params, progress)?,
         Method::Paper => paper_method(input, params, progress)?,
     };
-    out.low_frequency_change = low_frequency_change(input.initial, &out.radiance);
+    // measured before the response step's global rescaling (a scale is not a change); a
+    // result rejected on the crop already carries the crop's measure
+    if !out.rejected {
+        out.low_frequency_change = low_frequency_change(input.initial, &out.radiance);
+    }
     // the paper's method is reported whatever it gives; the default one must not do harm
     // (a NaN change counts as over the limit)
     let within = out.low_frequency_change <= params.max_low_frequency_change;
-    if params.method == Method::Default && !within {
+    if params.method == Method::Default && (out.rejected || !within) {
         out.rejected = true;
         out.radiance = input.initial.clone();
+        out.curve = input.curve.clone();
+    } else if offset != 0.0 {
+        // the re-fitted curve is anchored at green's g(128) = 0: the radiance it belongs to
+        // is the solved one times exp(-offset)
+        let f = (-offset).exp() as f32;
+        for p in out.radiance.channels.iter_mut() {
+            p.data_mut().par_iter_mut().for_each(|v| *v *= f);
+        }
     }
+    out.response_change = curve_change(input.curve, &out.curve);
     progress(Event::Finish {
         stage: Stage::Deblur,
         ms: t0.elapsed().as_secs_f64() * 1e3,
@@ -509,7 +544,11 @@ fn check_input(input: &DeblurInput) -> Result<()> {
 /// means are positive (a non-finite mean counts as a change of 10 stops). Deblurring
 /// preserves local means (kernels sum to one), so a good result scores a few hundredths.
 pub fn low_frequency_change(a: &Image, b: &Image) -> f64 {
-    let (ga, gb) = (a.guide_channel(), b.guide_channel());
+    plane_low_frequency_change(a.guide_channel(), b.guide_channel())
+}
+
+/// [`low_frequency_change`] of two planes.
+fn plane_low_frequency_change(ga: &Plane<f32>, gb: &Plane<f32>) -> f64 {
     let (w, h) = (ga.width().min(gb.width()), ga.height().min(gb.height()));
     let bs = 32;
     let (mut s, mut n) = (0.0f64, 0usize);
@@ -536,6 +575,102 @@ pub fn low_frequency_change(a: &Image, b: &Image) -> f64 {
     } else {
         (s / n as f64).sqrt()
     }
+}
+
+/// RMS difference of two curves over codes 1..=254 and all channels, in stops.
+fn curve_change(a: &ResponseCurve, b: &ResponseCurve) -> f64 {
+    let (mut s, mut n) = (0.0, 0usize);
+    for (ga, gb) in a.g.iter().zip(&b.g) {
+        for z in 1..255 {
+            s += ((gb[z] - ga[z]) / std::f64::consts::LN_2).powi(2);
+            n += 1;
+        }
+    }
+    if n == 0 {
+        0.0
+    } else {
+        (s / n as f64).sqrt()
+    }
+}
+
+/// [`Method::Default`] rejects its result before the full-resolution solve when the loop's
+/// crop moved the low frequencies more than this many times
+/// [`DeblurParams::max_low_frequency_change`] (see the measurements where it is used).
+const EARLY_REJECT: f64 = 1.5;
+
+/// Samples and smoothness of the response step: those of the classic recovery's defaults.
+const REFIT_SAMPLES: usize = 1000;
+const REFIT_SMOOTHNESS: f64 = 50.0;
+
+/// The response step (paper section 3.5): g re-fitted, per channel, to the exposures
+/// `(E * K_i)(p) t_i` that the radiance `e(c, x, y)` (image coordinates, clamped at the
+/// borders by the caller) and the kernels predict for frame i's code at pixel p, on
+/// [`REFIT_SAMPLES`] pixels per channel from flat regions of the reference frame, valid in
+/// every frame and spread over the codes ([`crate::response::sampling::select`], as the
+/// classic recovery samples). Returns the curve anchored at green's `g(128) = 0` and the
+/// offset (see [`crate::response::refit`]).
+fn response_step(
+    input: &DeblurInput,
+    kernels: &[Kernel],
+    e: &(dyn Fn(usize, usize, usize) -> f32 + Sync),
+    seed: u64,
+) -> Result<(ResponseCurve, f64)> {
+    use crate::response::sampling;
+    let (w, h) = (input.initial.width(), input.initial.height());
+    let nc = input.initial.n_channels();
+    let flat = sampling::flatness(&input.frames[input.reference]);
+    // each kernel's non-zero taps as (dx, dy, value): out(p) = sum k(u, v) e(p - (u, v) + r)
+    let taps: Vec<Vec<(isize, isize, f32)>> = kernels
+        .iter()
+        .map(|k| {
+            let (size, r) = (k.size(), (k.size() / 2) as isize);
+            (0..size * size)
+                .filter(|&i| k.data()[i] != 0.0)
+                .map(|i| {
+                    (
+                        (i % size) as isize - r,
+                        (i / size) as isize - r,
+                        k.data()[i],
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    let obs: Vec<(Vec<u8>, Vec<f64>)> = (0..nc)
+        .into_par_iter()
+        .map(|c| {
+            let idx = sampling::select(
+                input.frames,
+                input.valid,
+                input.reference,
+                &flat,
+                c,
+                REFIT_SAMPLES,
+                seed,
+            );
+            let mut codes = Vec::with_capacity(idx.len() * input.frames.len());
+            let mut log_x = Vec::with_capacity(codes.capacity());
+            for &p in &idx {
+                let (x, y) = ((p % w) as isize, (p / w) as isize);
+                for (i, f) in input.frames.iter().enumerate() {
+                    let z = sampling::round_code(f.channels[c].data()[p]).clamp(0.0, 255.0);
+                    let mut v = 0.0f64;
+                    for &(dx, dy, k) in &taps[i] {
+                        let sx = (x - dx).clamp(0, w as isize - 1) as usize;
+                        let sy = (y - dy).clamp(0, h as isize - 1) as usize;
+                        v += k as f64 * e(c, sx, sy) as f64;
+                    }
+                    let v = v * input.exposures[i];
+                    if v > 0.0 && v.is_finite() {
+                        codes.push(z as u8);
+                        log_x.push(v.ln());
+                    }
+                }
+            }
+            (codes, log_x)
+        })
+        .collect();
+    crate::response::refit(&obs, REFIT_SMOOTHNESS)
 }
 
 /// A rectangular window of the image embedded with a margin in an FFT grid.
@@ -1088,7 +1223,7 @@ fn default_method(
     input: &DeblurInput,
     params: &DeblurParams,
     progress: &mut dyn FnMut(Event),
-) -> Result<DeblurOutput> {
+) -> Result<(DeblurOutput, f64)> {
     let (w, h) = (input.initial.width(), input.initial.height());
     let n = input.frames.len();
     let nc = input.initial.n_channels();
@@ -1286,6 +1421,37 @@ fn default_method(
         }
     }
 
+    // the loop's radiance against the merge on the crop's image pixels
+    let crop_low_frequency_change = {
+        let (x0, y0) = (cx as isize - crop.win.x0, cy as isize - crop.win.y0);
+        let m = &input.initial.channels[gc];
+        let a = Plane::from_fn(cw, ch, |x, y| m.get(cx + x, cy + y));
+        let b = Plane::from_fn(cw, ch, |x, y| {
+            e[(y0 as usize + y) * gw + x0 as usize + x] * scales[gc]
+        });
+        plane_low_frequency_change(&a, &b)
+    };
+    // the crop predicts the guard: on the dev evaluation brackets the loop's crop measure
+    // was 0.20-1.35 stops on all five results the guard rejects (0.19-0.49 at full
+    // resolution) and 0.067-0.108 on the four it accepts (0.050-0.075); well over the limit
+    // there, the full-resolution solve would only be thrown away
+    let limit = EARLY_REJECT * params.max_low_frequency_change;
+    if crop_low_frequency_change.is_nan() || crop_low_frequency_change > limit {
+        return Ok((
+            DeblurOutput {
+                radiance: input.initial.clone(),
+                kernels,
+                curve: input.curve.clone(),
+                response_change: 0.0,
+                iterations: records,
+                low_frequency_change: crop_low_frequency_change,
+                crop_low_frequency_change,
+                rejected: true,
+                rejected_early: true,
+            },
+            0.0,
+        ));
+    }
     // ---- final full-resolution solve, every channel ----
     if let Some(c) = input.cancel {
         c.check()?;
@@ -1294,32 +1460,57 @@ fn default_method(
     // smooth the merge (a tripod bracket must come out as the classic merge)
     let delta = Kernel::delta(ks);
     if kernels.iter().all(|k| *k == delta) {
-        return Ok(DeblurOutput {
-            radiance: input.initial.clone(),
-            kernels,
-            curve: input.curve.clone(),
-            iterations: records,
-            low_frequency_change: 0.0,
-            rejected: false,
-        });
+        return Ok((
+            DeblurOutput {
+                radiance: input.initial.clone(),
+                kernels,
+                curve: input.curve.clone(),
+                response_change: 0.0,
+                iterations: records,
+                low_frequency_change: 0.0,
+                crop_low_frequency_change,
+                rejected: false,
+                rejected_early: false,
+            },
+            0.0,
+        ));
     }
     let t0 = Instant::now();
     let (radiance, final_energy, final_change) =
         solve_full(input, &kernels, params, &tables, &scales);
+    // the response step, once, against the full-resolution prediction of every channel (a
+    // curve the data cannot determine leaves the input curve)
+    let (curve, offset) = if params.refit_response {
+        response_step(
+            input,
+            &kernels,
+            &|c, x, y| radiance.channels[c].get(x, y),
+            params.seed,
+        )
+        .unwrap_or_else(|_| (input.curve.clone(), 0.0))
+    } else {
+        (input.curve.clone(), 0.0)
+    };
     records.push(IterationRecord {
         energy: final_energy,
         kernel_change: 0.0,
         radiance_change: final_change,
         ms: t0.elapsed().as_secs_f64() * 1e3,
     });
-    Ok(DeblurOutput {
-        radiance,
-        kernels,
-        curve: input.curve.clone(),
-        iterations: records,
-        low_frequency_change: 0.0,
-        rejected: false,
-    })
+    Ok((
+        DeblurOutput {
+            radiance,
+            kernels,
+            curve,
+            response_change: 0.0,
+            iterations: records,
+            low_frequency_change: 0.0,
+            crop_low_frequency_change,
+            rejected: false,
+            rejected_early: false,
+        },
+        offset,
+    ))
 }
 
 /// The latent step alone at full resolution (non-blind deconvolution): the sharp radiance of
@@ -1380,6 +1571,8 @@ fn solve_full(
             fwin.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y) / scales[c]);
         let mut e = fill.clone();
         let mut iterations = params.final_iterations;
+        // the green solve's right-hand side and diagonal, kept across its reweighting
+        let mut prepared = None;
         if let Some(g) = &channels[gc].as_ref().filter(|_| c != gc) {
             // start from the merge times the green solution's ratio to the green merge
             let mg = &input.initial.channels[gc];
@@ -1407,10 +1600,12 @@ fn solve_full(
                 mu: &mu,
                 fill: &fill,
             };
-            latent::solve_weighted(&sys, &mut e, first, 1e-4, params.precondition);
+            let p = sys.prepare(params.precondition);
+            latent::solve_weighted_with(&sys, &mut e, first, 1e-4, params.precondition, Some(&p));
             drop(sys);
             reweight_prior(&mut omega, &e, fwin.gw, fwin.gh, params);
             iterations -= first;
+            prepared = Some(p);
         }
         let sys = latent::WeightedSystem {
             fft: &ffft,
@@ -1423,7 +1618,15 @@ fn solve_full(
             mu: &mu,
             fill: &fill,
         };
-        latent::solve_weighted(&sys, &mut e, iterations, 1e-4, params.precondition);
+        latent::solve_weighted_with(
+            &sys,
+            &mut e,
+            iterations,
+            1e-4,
+            params.precondition,
+            prepared.as_ref(),
+        );
+        drop(prepared);
         if c == gc {
             final_energy = sys.data_energy(&e) / (fwin.gw * fwin.gh) as f64;
             final_change = rel_change(&e, &fill);
@@ -1501,7 +1704,7 @@ fn paper_method(
     input: &DeblurInput,
     params: &DeblurParams,
     progress: &mut dyn FnMut(Event),
-) -> Result<DeblurOutput> {
+) -> Result<(DeblurOutput, f64)> {
     let (w, h) = (input.initial.width(), input.initial.height());
     let n = input.frames.len();
     let nc = input.initial.n_channels();
@@ -1511,21 +1714,26 @@ fn paper_method(
     let win = Window::around(0, 0, w, h, r + 1);
     let fft = Fft2::new(win.gw, win.gh);
     // observations B_i = g(Z_i)/dt_i, edges repeated into the padding, no weights
-    let b_spec: Vec<Vec<Vec<_>>> = (0..nc)
-        .map(|c| {
-            (0..n)
-                .map(|i| {
-                    let p = &input.frames[i].channels[c];
-                    let e = input.exposures[i] as f32;
-                    let v =
-                        win.gather_clamped(w, h, |x, y| input.curve.exposure(c, p.get(x, y)) / e);
-                    let mut s = fft.new_spectrum();
-                    fft.forward(&v, &mut s);
-                    s
-                })
-                .collect()
-        })
-        .collect();
+    let observe = |curve: &ResponseCurve| -> Vec<Vec<Vec<_>>> {
+        (0..nc)
+            .map(|c| {
+                (0..n)
+                    .map(|i| {
+                        let p = &input.frames[i].channels[c];
+                        let e = input.exposures[i] as f32;
+                        let v = win.gather_clamped(w, h, |x, y| curve.exposure(c, p.get(x, y)) / e);
+                        let mut s = fft.new_spectrum();
+                        fft.forward(&v, &mut s);
+                        s
+                    })
+                    .collect()
+            })
+            .collect()
+    };
+    // g starts as the recovered curve, not the paper's linear one: a linear start on a
+    // gamma-encoded bracket makes the first kernels and E fit the wrong exposures
+    let mut curve = input.curve.clone();
+    let mut b_spec = observe(&curve);
     let mut es: Vec<Vec<f32>> = (0..nc)
         .map(|c| win.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y)))
         .collect();
@@ -1578,6 +1786,23 @@ fn paper_method(
                 es[c].iter_mut().for_each(|v| *v *= s);
             }
         }
+        // g against (E * K_i) dt_i (section 3.5), then B_i from the new g. Inside the loop g
+        // keeps the scale of the fit (E's, which the irradiance scaling holds at the initial
+        // mean); the scale is fixed once, at the end (green's g(128) = 0, E rescaled to match)
+        if params.refit_response {
+            let grid = |c: usize, x: usize, y: usize| {
+                let gx = (x as isize - win.x0) as usize;
+                let gy = (y as isize - win.y0) as usize;
+                es[c][gy * win.gw + gx].max(0.0)
+            };
+            if let Ok((mut g, offset)) = response_step(input, &kernels, &grid, params.seed) {
+                for t in g.g.iter_mut() {
+                    t.iter_mut().for_each(|v| *v += offset);
+                }
+                curve = g;
+                b_spec = observe(&curve);
+            }
+        }
         // the paper's objective on green: sum_i ||E * K_i - B_i||^2 (Parseval)
         let mut eg = fft.new_spectrum();
         fft.forward(&es[gc], &mut eg);
@@ -1613,14 +1838,30 @@ fn paper_method(
             })
         })
         .collect();
-    Ok(DeblurOutput {
-        radiance: Image::from_planes(channels),
-        kernels,
-        curve: input.curve.clone(),
-        iterations: records,
-        low_frequency_change: 0.0,
-        rejected: false,
-    })
+    // the scale fixed once: green (or the only channel) at g(128) = 0; deblur() rescales
+    // the radiance by exp(-offset) to match
+    let offset = if curve == *input.curve {
+        0.0
+    } else {
+        curve.g[gc][128]
+    };
+    for t in curve.g.iter_mut() {
+        t.iter_mut().for_each(|v| *v -= offset);
+    }
+    Ok((
+        DeblurOutput {
+            radiance: Image::from_planes(channels),
+            kernels,
+            curve,
+            response_change: 0.0,
+            iterations: records,
+            low_frequency_change: 0.0,
+            crop_low_frequency_change: 0.0,
+            rejected: false,
+            rejected_early: false,
+        },
+        offset,
+    ))
 }
 
 #[cfg(test)]

@@ -117,6 +117,61 @@ pub fn solve(sys: &System) -> Result<[f64; 256]> {
     Ok(g)
 }
 
+/// The response step of the joint estimation (paper section 3.5, equation 9, in the log
+/// domain): g given the exposure each observation should have recorded. `codes[k]` is an
+/// observed code and `log_x[k]` the natural log of the exposure predicted for it (`(E * K_i)
+/// dt_i` at that pixel); minimises
+///
+/// ```text
+/// sum_k w(Z_k) (g(Z_k) - log_x_k)^2  +  lambda * s * sum_{z=1}^{254} g''(z)^2
+/// ```
+///
+/// with the [`hat`] weight and `s` as in [`solve`]. No anchor: the exposures fix the scale.
+/// Errors when fewer than two distinct codes carry weight (the smoothness alone leaves a line
+/// undetermined).
+pub fn solve_known(codes: &[u8], log_x: &[f64], lambda: f64) -> Result<[f64; 256]> {
+    if codes.len() != log_x.len() {
+        return Err(Error::Numerical(
+            "response refit: codes and exposures differ in count".into(),
+        ));
+    }
+    let mut a = vec![0.0f64; 256 * 256];
+    let mut rhs = [0.0f64; 256];
+    let mut total_w = 0.0;
+    for (&z, &lx) in codes.iter().zip(log_x) {
+        let w = hat(z as f64);
+        if w <= 0.0 || !lx.is_finite() {
+            continue;
+        }
+        let z = z as usize;
+        a[z * 256 + z] += w;
+        rhs[z] += w * lx;
+        total_w += w;
+    }
+    let distinct = (0..256).filter(|&z| a[z * 256 + z] > 0.0).count();
+    if distinct < 2 {
+        return Err(Error::Numerical(format!(
+            "response refit: {distinct} code(s) with data (expected at least 2)"
+        )));
+    }
+    let ls = lambda.max(0.0) * total_w / 256.0;
+    for z in 1..255 {
+        let idx = [z - 1, z, z + 1];
+        let c = [1.0, -2.0, 1.0];
+        for p in 0..3 {
+            for q in 0..3 {
+                a[idx[p] * 256 + idx[q]] += ls * c[p] * c[q];
+            }
+        }
+    }
+    let ridge = 1e-9 * (total_w / 256.0).max(1e-12);
+    for z in 0..256 {
+        a[z * 256 + z] += ridge;
+    }
+    cholesky_solve(&mut a, &mut rhs, 256)?;
+    Ok(rhs)
+}
+
 /// In-place Cholesky (lower) of the n x n SPD matrix `a` (row-major) and solve of `a x = b`;
 /// `b` receives x.
 fn cholesky_solve(a: &mut [f64], b: &mut [f64], n: usize) -> Result<()> {
@@ -168,6 +223,34 @@ mod tests {
         let mut b = vec![2.0, 1.0];
         cholesky_solve(&mut a, &mut b, 2).unwrap();
         assert!((b[0] - 0.5).abs() < 1e-12 && b[1].abs() < 1e-12);
+    }
+
+    #[test]
+    fn known_exposures_give_back_the_curve() {
+        // codes from a log-gamma curve g(z) = 2.2 ln(z / 128), observed at every code from 10
+        // to 245 with the exact log exposure: without smoothness the solve returns g exactly;
+        // with lambda = 1 the g'' penalty bends it where g curves most and the hat weight is
+        // low (the dark codes: g'' = -2.2 / z^2), so exactness is asked of the mid codes only
+        let truth = |z: f64| 2.2 * (z / 128.0).ln();
+        let mut codes = vec![];
+        let mut lx = vec![];
+        for z in 10u8..=245 {
+            for _ in 0..3 {
+                codes.push(z);
+                lx.push(truth(z as f64));
+            }
+        }
+        let g = solve_known(&codes, &lx, 0.0).unwrap();
+        for (z, &v) in g.iter().enumerate().take(246).skip(10) {
+            let t = truth(z as f64);
+            assert!((v - t).abs() < 1e-6, "code {z}: {v} vs {t}");
+        }
+        let g = solve_known(&codes, &lx, 1.0).unwrap();
+        for (z, &v) in g.iter().enumerate().take(224).skip(48) {
+            let t = truth(z as f64);
+            assert!((v - t).abs() < 2e-3, "code {z}: {v} vs {t}");
+        }
+        assert!(solve_known(&[0, 255, 7], &[0.0, 1.0, 2.0], 1.0).is_err());
     }
 
     #[test]

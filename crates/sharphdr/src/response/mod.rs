@@ -173,6 +173,38 @@ pub(crate) fn make_monotone(g: &mut [f64; 256]) {
     }
 }
 
+/// The response step of the joint estimation (paper section 3.5): per channel, g re-fitted
+/// to the exposures a deblurred radiance predicts for the observed codes
+/// ([`debevec1997::solve_known`]: hat weights, `smoothness` on g''), then made monotone and
+/// smoothed as [`recover`]'s curves are. `observations[c]` holds channel c's codes and the
+/// natural log of the exposure predicted for each (`(E * K_i)(p) t_i`). No colour balance:
+/// the radiance's own channels fix it. The scale is fixed once: every channel is shifted by
+/// the same `offset` (returned) that puts green (or the only channel) at `g(128) = 0`, so
+/// the radiance the curve belongs to is the input radiance times `exp(-offset)`.
+pub fn refit(
+    observations: &[(Vec<u8>, Vec<f64>)],
+    smoothness: f64,
+) -> Result<(ResponseCurve, f64)> {
+    let mut curves = Vec::with_capacity(observations.len());
+    for (c, (codes, log_x)) in observations.iter().enumerate() {
+        let mut g = debevec1997::solve_known(codes, log_x, smoothness).map_err(|e| match e {
+            Error::Numerical(m) => Error::Numerical(format!("{m} (channel {c})")),
+            e => e,
+        })?;
+        make_monotone(&mut g);
+        smooth_monotone(&mut g, SMOOTH_RADIUS);
+        curves.push(g);
+    }
+    let gc = if curves.len() == 3 { 1 } else { 0 };
+    let offset = curves.get(gc).map(|g| g[128]).unwrap_or(0.0);
+    for g in curves.iter_mut() {
+        for v in g.iter_mut() {
+            *v -= offset;
+        }
+    }
+    Ok((ResponseCurve { g: curves }, offset))
+}
+
 /// Recovers g from aligned frames (codes in `[0, 255]`, short to long), their validity masks
 /// (1 = the pixel came from inside the frame) and relative exposures; `reference` is the
 /// frame whose flat regions give the samples (see [`sampling`]).
