@@ -100,10 +100,11 @@ pub struct DeblurParams {
     pub loop_prior_weight: f64,
     /// Conjugate-gradient iterations of each latent solve on the crop, 1..=500. Default 25.
     pub latent_iterations: usize,
-    /// Conjugate-gradient iterations of the final full-resolution solve, 1..=500. Default 20:
+    /// Conjugate-gradient iterations of the final full-resolution solve, 1..=500. Default 12:
     /// on the four dev evaluation brackets where deblurring is accepted (memorial and
-    /// MtTamWest, levin5 and camera3), 40 steps score within 0.05 dB PSNR-mu and 0.001 SSIM of
-    /// 20, and 10 steps lose 0.04-0.06 dB.
+    /// MtTamWest, levin5 and camera3), 12 steps score within 0.02 dB PSNR-mu and 0.001 SSIM
+    /// of 20 (each step costs about 0.15 s on a 2000x1500 frame); earlier, 40 steps scored
+    /// within 0.05 dB of 20 and 10 steps lost 0.04-0.06 dB.
     pub final_iterations: usize,
     /// Conjugate-gradient iterations of the final solve of the other channels (red and blue),
     /// 0..=500, started from their merge times the green solution's ratio to the green merge
@@ -215,7 +216,7 @@ impl Default for DeblurParams {
             prior_weight: 5e-2,
             loop_prior_weight: 1e-5,
             latent_iterations: 25,
-            final_iterations: 20,
+            final_iterations: 12,
             final_colour_iterations: 2,
             prior_exponent: 0.8,
             prior_edge_scale: 2.0,
