@@ -123,12 +123,34 @@ pub fn reconstruct_with(
         bits,
         frames: n,
     };
-    let deblurring = params.deblur.is_some();
+    // deblurring (the command line's default) over the memory budget where the classic merge
+    // fits: merge without it, with a warning, rather than refuse the bracket
+    let mut deblur_params = params.deblur.as_ref();
+    if let (Some(_), Some(budget)) = (deblur_params, params.max_memory) {
+        let need = memory_need(&shape, true, 1);
+        if need > budget {
+            // even the classic merge does not fit: refused below, with its own need
+            if memory_need(&shape, false, 1) <= budget {
+                warnings.push(format!(
+                    "deblurring skipped: it needs about {} MiB, above the memory budget of {}; \
+                     merged without it (raise --max-memory to deblur)",
+                    need.div_ceil(1 << 20),
+                    format_bytes(budget)
+                ));
+                deblur_params = None;
+            }
+        }
+    }
+    let deblurring = deblur_params.is_some();
     // the memory budget: refuse before any stage, and pick how many frames align at once
     let align_at_once = match params.max_memory {
         None => n,
         Some(budget) => {
-            check_budget(&shape, deblurring, budget)?;
+            check_budget(
+                &shape,
+                deblurring && memory_need(&shape, false, 1) <= budget,
+                budget,
+            )?;
             (1..=n)
                 .take_while(|&k| memory_need(&shape, deblurring, k) <= budget)
                 .last()
@@ -286,7 +308,7 @@ pub fn reconstruct_with(
     let mut deblur_check = None;
     let mut response_change = None;
     let mut crop_low_frequency_change = None;
-    let (radiance, classic, curve, kernels, iterations) = match &params.deblur {
+    let (radiance, classic, curve, kernels, iterations) = match deblur_params {
         None => (merged.radiance, None, curve, Vec::new(), Vec::new()),
         Some(dp) => {
             let t0 = Instant::now();
@@ -581,7 +603,46 @@ mod tests {
             max_memory: Some(1 << 30),
             ..p
         };
-        let r = reconstruct(b, &p, &mut |_| {}).unwrap();
+        let r = reconstruct(b.clone(), &p, &mut |_| {}).unwrap();
         assert_eq!((r.radiance.width(), r.radiance.height()), (64, 48));
+
+        // deblurring over the budget, the classic merge within it: merged without deblurring,
+        // with a warning that says so
+        let shape = Shape {
+            width: 64,
+            height: 48,
+            channels: 3,
+            bits: 8,
+            frames: 3,
+        };
+        let classic = memory_need(&shape, false, 1);
+        assert!(memory_need(&shape, true, 1) > classic);
+        let p = Params {
+            max_memory: Some(classic),
+            deblur: Some(DeblurParams::default()),
+            ..p
+        };
+        let r = reconstruct(b.clone(), &p, &mut |_| {}).unwrap();
+        assert!(
+            r.kernels.is_empty() && r.classic.is_none(),
+            "deblurring ran"
+        );
+        assert!(
+            r.warnings
+                .iter()
+                .any(|w| w.starts_with("deblurring skipped")),
+            "{:?}",
+            r.warnings
+        );
+        // neither fits: refused with the classic merge's need, not a hint to drop deblurring
+        let p = Params {
+            max_memory: Some(classic - 1),
+            ..p
+        };
+        let m = reconstruct(b, &p, &mut |_| {}).unwrap_err().to_string();
+        assert!(
+            m.contains("above the memory budget") && !m.contains("without deblurring"),
+            "{m}"
+        );
     }
 }
