@@ -1417,7 +1417,15 @@ fn default_method(
             stage: Stage::Deblur,
             done: it + 1,
         });
-        if it > 0 && kernel_change < params.tolerance && radiance_change < params.tolerance {
+        // the first pass, which estimates each frame against the shorter ones alone, is the
+        // one most able to see blur: where it finds none in any frame, a second pass against
+        // the radiance made of all of them (the long frames included, pulling their kernels
+        // to the delta) would not either; a tripod bracket stops there
+        let all_delta = kernels.iter().all(|k| k.single_tap() == Some((0, 0)));
+        if (it > 0 || all_delta)
+            && kernel_change < params.tolerance
+            && radiance_change < params.tolerance
+        {
             break;
         }
     }
