@@ -166,6 +166,11 @@ impl Kernel {
         found.map(|i| ((i % self.size) as isize - r, (i / self.size) as isize - r))
     }
 
+    /// True for the identity: a single tap, at the centre.
+    pub fn is_delta(&self) -> bool {
+        self.single_tap() == Some((0, 0))
+    }
+
     /// Root-mean-square difference of the taps against `other` (same size), the measure of
     /// kernel change between iterations.
     pub fn rms_difference(&self, other: &Kernel) -> f64 {

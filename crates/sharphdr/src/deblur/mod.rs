@@ -459,7 +459,8 @@ pub fn deblur(
     // the paper's method is reported whatever it gives; the default one must not do harm
     // (a NaN change counts as over the limit)
     let within = out.low_frequency_change <= params.max_low_frequency_change;
-    if params.method == Method::Default && (out.rejected || !within) {
+    // (a result rejected on the crop already holds the merge and the input curve)
+    if params.method == Method::Default && !out.rejected && !within {
         out.rejected = true;
         out.radiance = input.initial.clone();
         out.curve = input.curve.clone();
@@ -1421,8 +1422,7 @@ fn default_method(
         // one most able to see blur: where it finds none in any frame, a second pass against
         // the radiance made of all of them (the long frames included, pulling their kernels
         // to the delta) would not either; a tripod bracket stops there
-        let all_delta = kernels.iter().all(|k| k.single_tap() == Some((0, 0)));
-        if (it > 0 || all_delta)
+        if (it > 0 || kernels.iter().all(Kernel::is_delta))
             && kernel_change < params.tolerance
             && radiance_change < params.tolerance
         {
@@ -1447,17 +1447,7 @@ fn default_method(
     let limit = EARLY_REJECT * params.max_low_frequency_change;
     if crop_low_frequency_change.is_nan() || crop_low_frequency_change > limit {
         return Ok((
-            DeblurOutput {
-                radiance: input.initial.clone(),
-                kernels,
-                curve: input.curve.clone(),
-                response_change: 0.0,
-                iterations: records,
-                low_frequency_change: crop_low_frequency_change,
-                crop_low_frequency_change,
-                rejected: true,
-                rejected_early: true,
-            },
+            merge_output(input, kernels, records, crop_low_frequency_change, true),
             0.0,
         ));
     }
@@ -1467,20 +1457,9 @@ fn default_method(
     }
     // no frame shows blur: there is nothing to deconvolve, and the solve's prior would only
     // smooth the merge (a tripod bracket must come out as the classic merge)
-    let delta = Kernel::delta(ks);
-    if kernels.iter().all(|k| *k == delta) {
+    if kernels.iter().all(Kernel::is_delta) {
         return Ok((
-            DeblurOutput {
-                radiance: input.initial.clone(),
-                kernels,
-                curve: input.curve.clone(),
-                response_change: 0.0,
-                iterations: records,
-                low_frequency_change: 0.0,
-                crop_low_frequency_change,
-                rejected: false,
-                rejected_early: false,
-            },
+            merge_output(input, kernels, records, crop_low_frequency_change, false),
             0.0,
         ));
     }
@@ -1520,6 +1499,33 @@ fn default_method(
         },
         offset,
     ))
+}
+
+/// [`Method::Default`]'s output when it hands back the merge and the input curve after its
+/// loop: rejected early on the crop (`low_frequency_change` is then the crop's), or every
+/// kernel the delta (nothing to deconvolve).
+fn merge_output(
+    input: &DeblurInput,
+    kernels: Vec<Kernel>,
+    iterations: Vec<IterationRecord>,
+    crop_low_frequency_change: f64,
+    rejected_early: bool,
+) -> DeblurOutput {
+    DeblurOutput {
+        radiance: input.initial.clone(),
+        kernels,
+        curve: input.curve.clone(),
+        response_change: 0.0,
+        iterations,
+        low_frequency_change: if rejected_early {
+            crop_low_frequency_change
+        } else {
+            0.0
+        },
+        crop_low_frequency_change,
+        rejected: rejected_early,
+        rejected_early,
+    }
 }
 
 /// The latent step alone at full resolution (non-blind deconvolution): the sharp radiance of

@@ -90,23 +90,8 @@ pub fn solve(sys: &System) -> Result<[f64; 256]> {
                 .into(),
         ));
     }
-    // smoothness: lambda * s * sum (g[z-1] - 2 g[z] + g[z+1])^2
-    let ls = sys.lambda.max(0.0) * total_w / 256.0;
-    for z in 1..255 {
-        let idx = [z - 1, z, z + 1];
-        let c = [1.0, -2.0, 1.0];
-        for p in 0..3 {
-            for q in 0..3 {
-                a[idx[p] * 256 + idx[q]] += ls * c[p] * c[q];
-            }
-        }
-    }
-    // a tiny ridge keeps codes far from any data determined (by the smoothness) even when
-    // lambda is 0, and the anchor fixes the scale: g(128) = 0
-    let ridge = 1e-9 * (total_w / 256.0).max(1e-12);
-    for z in 0..256 {
-        a[z * 256 + z] += ridge;
-    }
+    add_smoothness(&mut a, sys.lambda, total_w);
+    // the anchor fixes the scale: g(128) = 0
     a[128 * 256 + 128] += total_w.max(1.0);
     cholesky_solve(&mut a, &mut rhs, 256)?;
     let mut g = rhs;
@@ -154,6 +139,15 @@ pub fn solve_known(codes: &[u8], log_x: &[f64], lambda: f64) -> Result<[f64; 256
             "response refit: {distinct} code(s) with data (expected at least 2)"
         )));
     }
+    add_smoothness(&mut a, lambda, total_w);
+    cholesky_solve(&mut a, &mut rhs, 256)?;
+    Ok(rhs)
+}
+
+/// Adds the smoothness term `lambda * s * sum_{z=1}^{254} (g[z-1] - 2 g[z] + g[z+1])^2`
+/// (`s = total_w / 256`, the mean data weight per code) to the 256 x 256 normal matrix `a`,
+/// and a tiny ridge that keeps codes far from any data determined even when lambda is 0.
+fn add_smoothness(a: &mut [f64], lambda: f64, total_w: f64) {
     let ls = lambda.max(0.0) * total_w / 256.0;
     for z in 1..255 {
         let idx = [z - 1, z, z + 1];
@@ -168,8 +162,6 @@ pub fn solve_known(codes: &[u8], log_x: &[f64], lambda: f64) -> Result<[f64; 256
     for z in 0..256 {
         a[z * 256 + z] += ridge;
     }
-    cholesky_solve(&mut a, &mut rhs, 256)?;
-    Ok(rhs)
 }
 
 /// In-place Cholesky (lower) of the n x n SPD matrix `a` (row-major) and solve of `a x = b`;
