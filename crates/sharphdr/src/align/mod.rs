@@ -7,7 +7,7 @@ pub mod refine;
 pub mod rigid;
 
 use crate::error::{Error, Result};
-use crate::image::{Codes, Image, Plane};
+use crate::image::{CodeData, Codes, Image, Plane};
 use rayon::prelude::*;
 
 pub use rigid::warp;
@@ -104,13 +104,17 @@ fn clean(v: f32) -> f32 {
     }
 }
 
-/// The box pyramid of the cleaned plane, levels `0..=levels`; levels below `lowest` are left
-/// empty (0x0) and never built at full size: level `lowest` is made from the raw plane in one
-/// pass, cleaning on the way (the same sums as cleaning first, so the same bits).
-fn clean_pyramid(p: &Plane<f32>, levels: usize, lowest: usize) -> Vec<Plane<f32>> {
+/// The box pyramid of the cleaned plane, levels `0..=levels`; level 0 is left empty (0x0)
+/// when `!full` and then never built: level 1 is made from the raw plane in one pass,
+/// cleaning on the way (the same sums as cleaning first, so the same bits).
+fn clean_pyramid(p: &Plane<f32>, levels: usize, full: bool) -> Vec<Plane<f32>> {
     let mut v: Vec<Plane<f32>> = Vec::with_capacity(levels + 1);
-    if lowest == 0 {
-        v.push(p.map(clean));
+    if full {
+        let mut c = p.clone();
+        c.data_mut()
+            .par_chunks_mut(1 << 16)
+            .for_each(|ch| ch.iter_mut().for_each(|v| *v = clean(*v)));
+        v.push(c);
     } else {
         v.push(Plane::new(0, 0));
         // level 1 straight from the raw plane
@@ -135,9 +139,7 @@ fn clean_pyramid(p: &Plane<f32>, levels: usize, lowest: usize) -> Vec<Plane<f32>
         let next = mtb::downsample(v.last().expect("non-empty"));
         v.push(next);
     }
-    for slot in v.iter_mut().take(lowest.min(levels + 1)) {
-        *slot = Plane::new(0, 0);
-    }
+    v.truncate(levels + 1);
     v
 }
 
@@ -234,18 +236,94 @@ pub struct Reference {
     refine_end: usize,
     refine_start: usize,
     mtb_end: usize,
+    /// The cleaned pyramid, levels `0..=levels` (level 0 the full-resolution plane, kept for
+    /// the bitmap search below `mtb_end` when a frame's refinement is not trusted, see
+    /// [`MIN_REFINE_USABLE`]).
     pyr: Vec<Plane<f32>>,
     clip: (f64, f64),
     /// Per refinement level `l` (index `l - refine_end`): the smoothed reference and its
     /// smoothed usability mask.
     refine_levels: Vec<(Plane<f32>, Plane<f32>)>,
-    /// The full-resolution plane (cleaned), kept for the bitmap search below `mtb_end` when
-    /// a frame's refinement is not trusted (see [`MIN_REFINE_USABLE`]); empty when the bitmaps
-    /// already reach full resolution.
-    full: Plane<f32>,
-    /// Levels `1..mtb_end` of the reference's pyramid (level 0 is `full`), built on first
-    /// use.
-    fine: std::sync::OnceLock<Vec<Plane<f32>>>,
+    /// The bitmaps made so far, by level and threshold quantile (the quantile depends on the
+    /// pair, and most pairs share one): each a function of its key only, so which frame made
+    /// it first does not change any result.
+    bitmaps: std::sync::Mutex<Vec<(usize, u64, std::sync::Arc<mtb::Mtb>)>>,
+    /// Per level, the histogram of the pyramid's level, made on first use.
+    hists: Vec<std::sync::OnceLock<mtb::Histogram>>,
+}
+
+/// One level of a moving frame for the bitmap search: its size, its cleaned value at an
+/// integer pixel, and the histogram of those values (thresholds of all its rotations).
+struct MovingLevel<S> {
+    w: usize,
+    h: usize,
+    sample: S,
+    hist: mtb::Histogram,
+}
+
+impl<S: Fn(usize, usize) -> f32 + Sync> MovingLevel<S> {
+    fn new(w: usize, h: usize, sample: S) -> Self {
+        let hist = mtb::Histogram::of_fn(w, h, &sample);
+        MovingLevel { w, h, sample, hist }
+    }
+}
+
+/// The [`mtb::Histogram`] of the values `value(c)` of channel `g` of interleaved codes with
+/// `nc` channels (the same as of the values one by one: each distinct code counted first).
+fn code_histogram<T: Copy + Into<u32> + Sync>(
+    data: &[T],
+    nc: usize,
+    g: usize,
+    value: impl Fn(u32) -> f32,
+) -> mtb::Histogram {
+    let codes = 1usize << (8 * std::mem::size_of::<T>());
+    let counts = data
+        .par_chunks(nc * (1 << 20))
+        .map(|c| {
+            // four interleaved counts (a dim frame repeats a few codes: no store-to-load
+            // chain on a repeated one)
+            let mut n = vec![[0u32; 4]; codes];
+            let mut quads = c.chunks_exact(4 * nc);
+            for q in &mut quads {
+                for k in 0..4 {
+                    n[q[k * nc + g].into() as usize][k] += 1;
+                }
+            }
+            for px in quads.remainder().chunks_exact(nc) {
+                n[px[g].into() as usize][0] += 1;
+            }
+            n.iter()
+                .map(|s| s.iter().map(|&v| v as u64).sum())
+                .collect::<Vec<u64>>()
+        })
+        .reduce(
+            || vec![0u64; codes],
+            |mut a, b| {
+                for (x, y) in a.iter_mut().zip(b) {
+                    *x += y;
+                }
+                a
+            },
+        );
+    mtb::Histogram::from_counts(
+        counts
+            .iter()
+            .enumerate()
+            .filter(|(_, &n)| n > 0)
+            .map(|(c, &n)| (value(c as u32), n)),
+    )
+}
+
+/// A level of a cleaned pyramid as a [`MovingLevel`].
+fn plane_level(p: &Plane<f32>) -> MovingLevel<impl Fn(usize, usize) -> f32 + Sync + '_> {
+    let w = p.width();
+    let data = p.data();
+    MovingLevel {
+        w,
+        h: p.height(),
+        sample: move |x: usize, y: usize| data[y * w + x],
+        hist: mtb::Histogram::of(data),
+    }
 }
 
 impl Reference {
@@ -281,7 +359,7 @@ impl Reference {
         // level above it (a start within a pixel or two of the optimum)
         let refine_start = (refine_end + 1).min(levels);
         let mtb_end = if params.subpixel { refine_end } else { 0 };
-        let pyr = clean_pyramid(reference, levels, mtb_end);
+        let pyr = clean_pyramid(reference, levels, true);
         let refine_levels = if params.subpixel {
             (refine_end..=refine_start)
                 .map(|l| {
@@ -305,12 +383,8 @@ impl Reference {
             pyr,
             clip: clip_fractions(reference),
             refine_levels,
-            full: if mtb_end > 0 {
-                reference.map(clean)
-            } else {
-                Plane::new(0, 0)
-            },
-            fine: std::sync::OnceLock::new(),
+            bitmaps: std::sync::Mutex::new(Vec::new()),
+            hists: (0..=levels).map(|_| std::sync::OnceLock::new()).collect(),
         })
     }
 
@@ -318,14 +392,19 @@ impl Reference {
     /// [`estimate`].
     pub fn estimate(&self, moving: &Plane<f32>) -> Result<Transform> {
         self.check_size(moving.width(), moving.height())?;
-        let mov_pyr = clean_pyramid(moving, self.levels, self.mtb_end);
-        self.estimate_from(mov_pyr, clip_fractions(moving), &|| moving.clone())
+        let mov_pyr = clean_pyramid(moving, self.levels, self.mtb_end == 0);
+        let (w, h) = self.size;
+        let data = moving.data();
+        self.estimate_from(mov_pyr, clip_fractions(moving), &move || {
+            MovingLevel::new(w, h, move |x: usize, y: usize| clean(data[y * w + x]))
+        })
     }
 
     /// [`Reference::estimate`] of a frame's compact codes (its guide channel): the same
     /// result, bit for bit, without the frame's full-size `f32` guide plane where the bitmaps
     /// stop above full resolution (the default, sub-pixel refinement): the half-resolution
-    /// level and the clipping fractions come from the codes in one pass.
+    /// level and the clipping fractions come from the codes in one pass, and a full-resolution
+    /// bitmap search samples the codes.
     pub fn estimate_codes(&self, moving: &Codes) -> Result<Transform> {
         self.check_size(moving.width(), moving.height())?;
         if self.mtb_end == 0 {
@@ -339,10 +418,25 @@ impl Reference {
             let next = mtb::downsample(v.last().expect("non-empty"));
             v.push(next);
         }
-        for slot in v.iter_mut().take(self.mtb_end.min(self.levels + 1)) {
-            *slot = Plane::new(0, 0);
+        v.truncate(self.levels + 1);
+        let (w, h) = self.size;
+        let (g, nc) = (moving.guide_index(), moving.n_channels());
+        // the full-resolution level samples the codes (no clean needed: codes are in
+        // [0, 255]); its histogram counts the code values first
+        match moving.data() {
+            CodeData::U8(d) => self.estimate_from(v, clip, &move || MovingLevel {
+                w,
+                h,
+                sample: move |x: usize, y: usize| d[(y * w + x) * nc + g] as f32,
+                hist: code_histogram(d, nc, g, |c| c as f32),
+            }),
+            CodeData::U16(d) => self.estimate_from(v, clip, &move || MovingLevel {
+                w,
+                h,
+                sample: move |x: usize, y: usize| d[(y * w + x) * nc + g] as f32 / 257.0,
+                hist: code_histogram(d, nc, g, |c| c as f32 / 257.0),
+            }),
         }
-        self.estimate_from(v, clip, &|| moving.guide())
     }
 
     fn check_size(&self, mw: usize, mh: usize) -> Result<()> {
@@ -355,24 +449,45 @@ impl Reference {
         Ok(())
     }
 
-    /// The search and refinement from the moving frame's pyramid (as [`clean_pyramid`]),
-    /// clipping fractions and (called only where the refinement is not trusted) its
-    /// full-resolution plane.
-    fn estimate_from(
+    /// The reference's bitmaps at level `l` thresholded at its `q`-quantile, made once.
+    fn reference_bitmaps(&self, l: usize, q: f64) -> std::sync::Arc<mtb::Mtb> {
+        let key = (l, q.to_bits());
+        let find = |v: &Vec<(usize, u64, std::sync::Arc<mtb::Mtb>)>| {
+            v.iter()
+                .find(|e| (e.0, e.1) == key)
+                .map(|e| std::sync::Arc::clone(&e.2))
+        };
+        if let Some(m) = find(&self.bitmaps.lock().expect("bitmap cache")) {
+            return m;
+        }
+        // made outside the lock (another frame may make the same one meanwhile: the same bits)
+        let hist = self.hists[l].get_or_init(|| mtb::Histogram::of(self.pyr[l].data()));
+        let m = std::sync::Arc::new(mtb::Mtb::with_threshold(&self.pyr[l], hist.quantile(q)));
+        let mut cache = self.bitmaps.lock().expect("bitmap cache");
+        if let Some(e) = find(&cache) {
+            return e;
+        }
+        cache.push((key.0, key.1, std::sync::Arc::clone(&m)));
+        m
+    }
+
+    /// The search and refinement from the moving frame's pyramid (as [`clean_pyramid`]; level
+    /// 0 may be empty), clipping fractions and (called only where the refinement is not
+    /// trusted) its full-resolution level.
+    fn estimate_from<S: Fn(usize, usize) -> f32 + Sync>(
         &self,
         mov_pyr: Vec<Plane<f32>>,
         cm: (f64, f64),
-        moving_full: &dyn Fn() -> Plane<f32>,
+        moving_full: &dyn Fn() -> MovingLevel<S>,
     ) -> Result<Transform> {
         let params = &self.params;
         let (levels, refine_start) = (self.levels, self.refine_start);
-        let ref_pyr = &self.pyr;
 
         // ---- bitmap search, coarse to fine ----
         let quantile = mtb::pair_quantile_of(self.clip, cm);
         let mut t = Transform::default();
         for l in (self.mtb_end..=levels).rev() {
-            t = self.bitmap_level(&ref_pyr[l], &mov_pyr[l], l, t, quantile, 2);
+            t = self.bitmap_level(l, &plane_level(&mov_pyr[l]), t, quantile, 2);
         }
         if !params.subpixel {
             return Ok(t);
@@ -394,61 +509,42 @@ impl Reference {
         {
             trusted = false;
         }
-        if trusted {
-            return Ok(t);
+        if trusted || self.mtb_end == 0 {
+            // (with `mtb_end` 0 the bitmaps above were at full resolution already)
+            return Ok(if trusted { t } else { coarse_t });
         }
         // too few usable pixels (a dim or mostly clipped pair): the bitmaps, which need no
         // mid-tones, go on to full resolution from their own estimate
-        drop(mov_pyr);
-        let below = |full: &Plane<f32>| -> Vec<Plane<f32>> {
-            let mut v: Vec<Plane<f32>> = Vec::with_capacity(self.mtb_end.saturating_sub(1));
-            for _ in 1..self.mtb_end {
-                let next = mtb::downsample(v.last().unwrap_or(full));
-                v.push(next);
-            }
-            v
-        };
-        let fine_ref = self.fine.get_or_init(|| below(&self.full));
-        let mut mov_full = moving_full();
-        for v in mov_full.data_mut() {
-            *v = clean(*v);
-        }
-        let fine_mov = below(&mov_full);
-        let level = |l: usize| {
-            if l == 0 {
-                (&self.full, &mov_full)
-            } else {
-                (&fine_ref[l - 1], &fine_mov[l - 1])
-            }
-        };
         let mut t = coarse_t;
         // the angle is settled above full resolution (half-resolution steps are 0.05 degree
         // on a 2000x1500 frame): at full resolution only the shift is searched, which spares
         // four full-size rotations per frame; above it +-1 step suffices, the coarser level's
         // estimate being within half of its (double) step
-        for l in (0..self.mtb_end).rev() {
-            let steps = if l == 0 { 0 } else { 1 };
-            let (rp, mp) = level(l);
-            t = self.bitmap_level(rp, mp, l, t, quantile, steps);
+        for l in (1..self.mtb_end).rev() {
+            t = self.bitmap_level(l, &plane_level(&mov_pyr[l]), t, quantile, 1);
         }
-        Ok(t)
+        drop(mov_pyr);
+        Ok(self.bitmap_level(0, &moving_full(), t, quantile, 0))
     }
 
     /// One level of the bitmap search: the full search at the coarsest level, else +-1 pixel
-    /// and +-`angle_steps` angle steps around `t` (full-resolution units in and out).
-    fn bitmap_level(
+    /// and +-`angle_steps` angle steps around `t` (full-resolution units in and out). The
+    /// moving level's rotations are thresholded at the pair's quantile of the level itself
+    /// (one threshold for all of them, so that their costs compare the same bitmaps of the
+    /// frame), the reference at its own.
+    fn bitmap_level<S: Fn(usize, usize) -> f32 + Sync>(
         &self,
-        rp: &Plane<f32>,
-        mp: &Plane<f32>,
         l: usize,
+        mov: &MovingLevel<S>,
         t: Transform,
         quantile: f64,
         angle_steps: i64,
     ) -> Transform {
         let params = &self.params;
         let levels = self.levels;
-        let rm = mtb::Mtb::with_quantile(rp, quantile);
-        let radius = 0.5 * ((rp.width().pow(2) + rp.height().pow(2)) as f64).sqrt();
+        let rm = self.reference_bitmaps(l, quantile);
+        let (rw, rh) = (rm.width, rm.height);
+        let radius = 0.5 * ((rw.pow(2) + rh.pow(2)) as f64).sqrt();
         let step = (1.0 / radius.max(1.0)).to_degrees();
         let scale = (1u64 << l) as f64;
         let (angles, shifts): (Vec<f64>, Vec<(i64, i64)>) = if l == levels {
@@ -457,7 +553,7 @@ impl Reference {
                 .map(|k| (k as f64 * step).clamp(-params.max_rotation_deg, params.max_rotation_deg))
                 .collect();
             let r = (params.max_shift_px as f64 / scale).ceil() as i64 + 1;
-            let r = r.min(rp.width().max(rp.height()) as i64 / 2);
+            let r = r.min(rw.max(rh) as i64 / 2);
             let shifts = (-r..=r)
                 .flat_map(|y| (-r..=r).map(move |x| (x, y)))
                 .collect();
@@ -474,14 +570,15 @@ impl Reference {
                 .collect();
             (angles, shifts)
         };
+        let threshold = mov.hist.quantile(quantile);
+        let min_overlap = (rm.width as u64 * rm.height as u64 / 20).max(16);
         // for each angle: the moving level rotated, then the best shift s' of it; the
         // motion's shift is d = A s' (see mtb::rotate_nearest)
         let centre_d = (t.dx / scale, t.dy / scale);
         let results: Vec<(f64, f64, f64, f64)> = angles
             .par_iter()
             .map(|&th| {
-                let rot = mtb::rotate_nearest(mp, th);
-                let mm = mtb::Mtb::with_quantile(&rot, quantile);
+                let mm = mtb::Mtb::rotated(mov.w, mov.h, th, threshold, &mov.sample);
                 let (s, c) = th.to_radians().sin_cos();
                 // s' = A^T d
                 let bx = (c * centre_d.0 - s * centre_d.1).round() as i64;
@@ -491,7 +588,7 @@ impl Reference {
                     let (sx, sy) = (bx + ox, by + oy);
                     let (d, n) = mtb::xor_cost(&rm, &mm, sx, sy);
                     // too little overlap: not a candidate
-                    let cost = if n < (rp.len() as u64 / 20).max(16) {
+                    let cost = if n < min_overlap {
                         f64::INFINITY
                     } else {
                         d as f64 / n as f64
@@ -583,7 +680,6 @@ fn refine_sigma(l: usize, refine_end: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::image::CodeData;
 
     /// A dim, hard-edged pair (codes 0 or 255 but for thin edges: too few mid-tones for the
     /// Gauss-Newton refinement) is aligned by the bitmaps at full resolution: an odd shift,
@@ -663,8 +759,15 @@ mod tests {
         for (nc, bits) in [(3, 8), (1, 16)] {
             let r = mk(0.0, 0.0, nc, bits);
             let m = mk(3.3, -2.1, nc, bits);
+            let g = m.guide_index();
+            let of_fn = mtb::Histogram::of_fn(w, h, &|x: usize, y: usize| clean(m.get(g, x, y)));
+            let by_codes = match m.data() {
+                CodeData::U8(d) => code_histogram(d, nc, g, |c| c as f32),
+                CodeData::U16(d) => code_histogram(d, nc, g, |c| c as f32 / 257.0),
+            };
+            assert_eq!(of_fn, by_codes);
             let (l1, clip) = half_level_of_codes(&m);
-            let pyr = clean_pyramid(&m.guide(), 1, 1);
+            let pyr = clean_pyramid(&m.guide(), 1, false);
             assert_eq!(l1, pyr[1]);
             assert_eq!(clip, clip_fractions(&m.guide()));
             let p = AlignParams::default();

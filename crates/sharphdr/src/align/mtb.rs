@@ -20,13 +20,19 @@ pub const CLIP_HIGH: f32 = 254.0;
 /// Halves a plane by 2x2 box averaging (odd last row/column dropped). Level pixel `i` covers
 /// pixels `2i` and `2i + 1`. NaN (outside) propagates.
 pub fn downsample(p: &Plane<f32>) -> Plane<f32> {
+    use rayon::prelude::*;
     let (w, h) = (p.width() / 2, p.height() / 2);
-    Plane::from_fn(w, h, |x, y| {
-        0.25 * (p.get(2 * x, 2 * y)
-            + p.get(2 * x + 1, 2 * y)
-            + p.get(2 * x, 2 * y + 1)
-            + p.get(2 * x + 1, 2 * y + 1))
-    })
+    let mut out = Plane::<f32>::new(w, h);
+    out.data_mut()
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| {
+            let (a, b) = (p.row(2 * y), p.row(2 * y + 1));
+            for (x, o) in row.iter_mut().enumerate() {
+                *o = 0.25 * (a[2 * x] + a[2 * x + 1] + b[2 * x] + b[2 * x + 1]);
+            }
+        });
+    out
 }
 
 /// Rotates a plane about its centre by nearest-neighbour sampling, NaN outside: the
@@ -88,47 +94,125 @@ pub fn median(p: &Plane<f32>) -> f32 {
 }
 
 /// The `q`-quantile (`q` in `[0, 1]`) of the finite values of `p`, clipped ones included, on a
-/// 1024-bin histogram of `[0, 256)`; 127.5 when there is no finite value.
+/// 1024-bin histogram of `[0, 256)`; 127.5 when there is no finite value (the quantile of
+/// [`Histogram::of`]).
 pub fn percentile(p: &Plane<f32>, q: f64) -> f32 {
-    // four interleaved histograms (no store-to-load chain on a repeated bin), non-finite
-    // values counted in a bin of their own (1024), no branches; the counts are exact, so
-    // their sums are the single histogram's
-    let mut sub = [[0u32; 1025]; 4];
-    let bin = |v: f32| -> usize {
-        if v.is_finite() {
-            // as `((v.max(0.0) * 4.0) as usize).min(1023)` (equal for every finite v)
-            (v.max(0.0) * 4.0).min(1023.0) as u32 as usize
-        } else {
-            1024
+    Histogram::of(p.data()).quantile(q)
+}
+
+/// Bin of a value in [`Histogram`]: a quarter code wide over `[0, 256)`, non-finite values in
+/// bin 1024 (not counted).
+#[inline]
+fn bin(v: f32) -> usize {
+    if v.is_finite() {
+        // as `((v.max(0.0) * 4.0) as usize).min(1023)` (equal for every finite v)
+        (v.max(0.0) * 4.0).min(1023.0) as u32 as usize
+    } else {
+        1024
+    }
+}
+
+/// A 1024-bin histogram of the finite values of a plane over `[0, 256)` (values below 0 in
+/// the first bin, above in the last): made once per plane, it answers every quantile the
+/// bitmaps of its rotations and pairings ask for.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Histogram {
+    bins: Vec<u64>,
+}
+
+impl Histogram {
+    /// The histogram of `data` (chunks in parallel; exact counts, so the same whatever the
+    /// thread count).
+    pub fn of(data: &[f32]) -> Histogram {
+        use rayon::prelude::*;
+        let bins = data
+            .par_chunks(1 << 18)
+            .map(|c| {
+                // four interleaved histograms (no store-to-load chain on a repeated bin),
+                // non-finite values counted in a bin of their own (1024), no branches
+                let mut sub = vec![[0u32; 1025]; 4];
+                let mut quads = c.chunks_exact(4);
+                for q in &mut quads {
+                    for (h, &v) in sub.iter_mut().zip(q) {
+                        h[bin(v)] += 1;
+                    }
+                }
+                for &v in quads.remainder() {
+                    sub[0][bin(v)] += 1;
+                }
+                (0..1024)
+                    .map(|b| sub.iter().map(|h| h[b] as u64).sum())
+                    .collect::<Vec<u64>>()
+            })
+            .reduce(
+                || vec![0u64; 1024],
+                |mut a, b| {
+                    for (x, y) in a.iter_mut().zip(b) {
+                        *x += y;
+                    }
+                    a
+                },
+            );
+        Histogram { bins }
+    }
+
+    /// The histogram of values given with their counts.
+    pub fn from_counts(counts: impl Iterator<Item = (f32, u64)>) -> Histogram {
+        let mut b = vec![0u64; 1025];
+        for (v, n) in counts {
+            b[bin(v)] += n;
         }
-    };
-    let data = p.data();
-    let mut quads = data.chunks_exact(4);
-    for q in &mut quads {
-        for (h, &v) in sub.iter_mut().zip(q) {
-            h[bin(v)] += 1;
+        b.truncate(1024);
+        Histogram { bins: b }
+    }
+
+    /// The histogram of the values `sample(x, y)` over a `w` x `h` grid (rows in parallel).
+    pub fn of_fn(w: usize, h: usize, sample: &(impl Fn(usize, usize) -> f32 + Sync)) -> Histogram {
+        use rayon::prelude::*;
+        let bins = (0..h)
+            .into_par_iter()
+            .fold(
+                || vec![0u64; 1025],
+                |mut acc, y| {
+                    for x in 0..w {
+                        acc[bin(sample(x, y))] += 1;
+                    }
+                    acc
+                },
+            )
+            .map(|mut v| {
+                v.truncate(1024);
+                v
+            })
+            .reduce(
+                || vec![0u64; 1024],
+                |mut a, b| {
+                    for (x, y) in a.iter_mut().zip(b) {
+                        *x += y;
+                    }
+                    a
+                },
+            );
+        Histogram { bins }
+    }
+
+    /// The `q`-quantile (`q` clamped to `[0, 1]`): the centre of the first bin where the
+    /// cumulative count reaches `ceil(q n)` (at least 1); 127.5 for an empty histogram.
+    pub fn quantile(&self, q: f64) -> f32 {
+        let n: u64 = self.bins.iter().sum();
+        if n == 0 {
+            return 127.5;
         }
-    }
-    for &v in quads.remainder() {
-        sub[0][bin(v)] += 1;
-    }
-    let mut hist = [0u64; 1024];
-    for (b, hv) in hist.iter_mut().enumerate() {
-        *hv = sub.iter().map(|h| h[b] as u64).sum();
-    }
-    let n: u64 = hist.iter().sum();
-    if n == 0 {
-        return 127.5;
-    }
-    let target = ((q.clamp(0.0, 1.0) * n as f64).ceil() as u64).max(1);
-    let mut acc = 0u64;
-    for (i, &c) in hist.iter().enumerate() {
-        acc += c;
-        if acc >= target {
-            return (i as f32 + 0.5) / 4.0;
+        let target = ((q.clamp(0.0, 1.0) * n as f64).ceil() as u64).max(1);
+        let mut acc = 0u64;
+        for (i, &c) in self.bins.iter().enumerate() {
+            acc += c;
+            if acc >= target {
+                return (i as f32 + 0.5) / 4.0;
+            }
         }
+        127.5
     }
-    127.5
 }
 
 /// The rank at which to threshold both frames of a pair, from each frame's fractions of pixels
@@ -151,8 +235,56 @@ pub fn pair_quantile_of(reference: (f64, f64), moving: (f64, f64)) -> f64 {
     }
 }
 
+/// The threshold and validity words of 64 values (bit `j` for value `j`): above `med`; and
+/// farther than [`EXCLUSION_CODES`] from it, above [`CLIP_LOW`] and below [`CLIP_HIGH`] (NaN
+/// fails every comparison, so it is 0 in both). One byte per value first, then eight bytes
+/// at a time gathered into bits by a multiply: the compiler vectorises the comparisons,
+/// which it does not for a bit-by-bit loop (3x faster on a 2000x1500 plane).
+#[inline(always)]
+fn pack_word(c: &[f32; 64], med: f32) -> (u64, u64) {
+    let (mut tb, mut vb) = ([0u8; 64], [0u8; 64]);
+    for ((t, v), &x) in tb.iter_mut().zip(vb.iter_mut()).zip(c) {
+        *t = (x > med) as u8;
+        *v = (((x - med).abs() > EXCLUSION_CODES) & (x > CLIP_LOW) & (x < CLIP_HIGH)) as u8;
+    }
+    // bytes b0..b7 (each 0 or 1) of a little-endian word: the multiply moves byte k's bit
+    // to bit 56 + k, no two partial products colliding
+    let gather = |b: &[u8]| -> u64 {
+        let x = u64::from_le_bytes(b.try_into().expect("8 bytes"));
+        x.wrapping_mul(0x0102_0408_1020_4080) >> 56
+    };
+    let (mut tw, mut vw) = (0u64, 0u64);
+    for k in 0..8 {
+        tw |= gather(&tb[8 * k..8 * k + 8]) << (8 * k);
+        vw |= gather(&vb[8 * k..8 * k + 8]) << (8 * k);
+    }
+    (tw, vw)
+}
+
+/// Rows of a plane for [`Mtb::build`]: borrowed, or written into a scratch row.
+trait RowSource: Sync {
+    /// Row `y`; `buf` is a scratch row of the plane's width.
+    fn row<'a>(&'a self, y: usize, buf: &'a mut [f32]) -> &'a [f32];
+}
+
+impl RowSource for Plane<f32> {
+    fn row<'a>(&'a self, y: usize, _buf: &'a mut [f32]) -> &'a [f32] {
+        Plane::row(self, y)
+    }
+}
+
+/// Rows written by a closure `(y, row)`.
+struct Filled<F>(F);
+
+impl<F: Fn(usize, &mut [f32]) + Sync> RowSource for Filled<F> {
+    fn row<'a>(&'a self, y: usize, buf: &'a mut [f32]) -> &'a [f32] {
+        (self.0)(y, buf);
+        buf
+    }
+}
+
 /// Threshold and validity bitmaps of one plane, packed in `u64` words per row.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Mtb {
     /// Width in pixels.
     pub width: usize,
@@ -174,32 +306,101 @@ impl Mtb {
 
     /// Bitmaps of `p` thresholded at its `q`-quantile (see [`pair_quantile_of`]).
     pub fn with_quantile(p: &Plane<f32>, q: f64) -> Mtb {
-        let (w, h) = (p.width(), p.height());
+        Mtb::with_threshold(p, percentile(p, q))
+    }
+
+    /// Bitmaps of `p` thresholded at `med` (rows in parallel).
+    pub fn with_threshold(p: &Plane<f32>, med: f32) -> Mtb {
+        Mtb::build(p.width(), p.height(), med, p)
+    }
+
+    /// The bitmaps of `rotate_nearest` of the `w` x `h` plane `sample` (values at integer
+    /// pixels), thresholded at `med`, without the rotated plane: the same bits as
+    /// `Mtb::with_threshold(&rotate_nearest(p, theta_deg), med)` where `sample(x, y)` is
+    /// `p.get(x, y)` (the same sample positions, computed the same way).
+    pub fn rotated(
+        w: usize,
+        h: usize,
+        theta_deg: f64,
+        med: f32,
+        sample: &(impl Fn(usize, usize) -> f32 + Sync),
+    ) -> Mtb {
+        assert!(
+            w < i32::MAX as usize && h < i32::MAX as usize,
+            "plane too large to rotate"
+        );
+        if theta_deg == 0.0 {
+            // the identity exactly, as in rotate_nearest
+            return Mtb::build(
+                w,
+                h,
+                med,
+                &Filled(|y: usize, buf: &mut [f32]| {
+                    for (x, v) in buf.iter_mut().enumerate() {
+                        *v = sample(x, y);
+                    }
+                }),
+            );
+        }
+        let m = super::rigid::matrix(
+            &super::Transform {
+                dx: 0.0,
+                dy: 0.0,
+                theta_deg,
+            },
+            w,
+            h,
+        );
+        let fill = |y: usize, buf: &mut [f32]| {
+            let yf = y as f64;
+            let (bx, by) = (m[1] * yf + m[2] + 0.5, m[4] * yf + m[5] + 0.5);
+            for (x, v) in buf.iter_mut().enumerate() {
+                let xf = x as f64;
+                let (fx, fy) = (m[0] * xf + bx, m[3] * xf + by);
+                *v = if fx >= 0.0 && fy >= 0.0 {
+                    let (ix, iy) = (fx as i32 as usize, fy as i32 as usize);
+                    if ix < w && iy < h {
+                        sample(ix, iy)
+                    } else {
+                        f32::NAN
+                    }
+                } else {
+                    f32::NAN
+                };
+            }
+        };
+        Mtb::build(w, h, med, &Filled(fill))
+    }
+
+    /// Bitmaps of the `w` x `h` plane of `rows`, thresholded at `med`; rows in parallel.
+    fn build(w: usize, h: usize, med: f32, rows: &impl RowSource) -> Mtb {
+        use rayon::prelude::*;
         let wpr = w.div_ceil(64).max(1);
-        let med = percentile(p, q);
         let mut thr = vec![0u64; wpr * h];
         let mut valid = vec![0u64; wpr * h];
-        for y in 0..h {
-            let row = p.row(y);
-            let (tr, vr) = (
-                &mut thr[y * wpr..(y + 1) * wpr],
-                &mut valid[y * wpr..(y + 1) * wpr],
+        thr.par_chunks_mut(wpr)
+            .zip(valid.par_chunks_mut(wpr))
+            .enumerate()
+            .for_each_init(
+                || vec![0.0f32; w],
+                |buf, (y, (tr, vr))| {
+                    let r = rows.row(y, buf);
+                    let mut words = r.chunks_exact(64);
+                    let mut i = 0;
+                    for c in &mut words {
+                        let c: &[f32; 64] = c.try_into().expect("64 values");
+                        (tr[i], vr[i]) = pack_word(c, med);
+                        i += 1;
+                    }
+                    let rest = words.remainder();
+                    if !rest.is_empty() {
+                        // NaN past the row's end: 0 in both bitmaps
+                        let mut c = [f32::NAN; 64];
+                        c[..rest.len()].copy_from_slice(rest);
+                        (tr[i], vr[i]) = pack_word(&c, med);
+                    }
+                },
             );
-            // one word of 64 pixels at a time, branch-free
-            for ((chunk, t), v) in row.chunks(64).zip(tr.iter_mut()).zip(vr.iter_mut()) {
-                let (mut tw, mut vw) = (0u64, 0u64);
-                for (b, &x) in chunk.iter().enumerate() {
-                    tw |= ((x > med) as u64) << b;
-                    let ok = x.is_finite()
-                        & ((x - med).abs() > EXCLUSION_CODES)
-                        & (x > CLIP_LOW)
-                        & (x < CLIP_HIGH);
-                    vw |= (ok as u64) << b;
-                }
-                *t = tw;
-                *v = vw;
-            }
-        }
         Mtb {
             width: w,
             height: h,
@@ -314,6 +515,72 @@ mod tests {
                 "{sx},{sy}"
             );
         }
+    }
+
+    /// The fused rotation gives the bitmaps of the rotated plane, bit for bit (odd width, a
+    /// partial last word, NaN and clipped values, several angles and the identity); the
+    /// word packing agrees with a bit-by-bit one.
+    #[test]
+    fn rotated_bitmaps_match_bitmaps_of_the_rotated_plane() {
+        let mut s = 777u32;
+        let mut rnd = || {
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            (s >> 8) as f32 / (1u32 << 24) as f32 * 260.0 - 2.0
+        };
+        let mut p = Plane::from_fn(203, 97, |_, _| rnd());
+        p.set(5, 5, f32::NAN);
+        p.set(100, 50, f32::INFINITY);
+        for &th in &[0.0, 0.3, -1.7, 3.5] {
+            let med = 120.0;
+            let a = Mtb::rotated(203, 97, th, med, &|x: usize, y: usize| p.get(x, y));
+            let rot = rotate_nearest(&p, th);
+            assert_eq!(a, Mtb::with_threshold(&rot, med), "{th}");
+            // bit by bit
+            for y in 0..97 {
+                for x in 0..203 {
+                    let v = rot.get(x, y);
+                    let t = v > med;
+                    let ok = v.is_finite()
+                        && (v - med).abs() > EXCLUSION_CODES
+                        && v > CLIP_LOW
+                        && v < CLIP_HIGH;
+                    let (w, b) = (y * a.wpr + x / 64, x % 64);
+                    assert_eq!((a.thr[w] >> b) & 1 == 1, t, "{th} {x} {y}");
+                    assert_eq!((a.valid[w] >> b) & 1 == 1, ok, "{th} {x} {y}");
+                }
+            }
+            // nothing set past the row's end
+            for y in 0..97 {
+                let last = y * a.wpr + a.wpr - 1;
+                assert_eq!(a.thr[last] >> (203 % 64), 0);
+                assert_eq!(a.valid[last] >> (203 % 64), 0);
+            }
+        }
+    }
+
+    /// Histogram quantiles: a plane's, from values one by one, and from counts agree; NaN
+    /// is not counted; an empty histogram answers 127.5.
+    #[test]
+    fn histogram_quantiles_agree() {
+        let p = Plane::from_fn(301, 7, |x, y| ((x * 7 + y * 13) % 256) as f32);
+        let a = Histogram::of(p.data());
+        let b = Histogram::of_fn(301, 7, &|x: usize, y: usize| p.get(x, y));
+        let mut counts = vec![0u64; 256];
+        for &v in p.data() {
+            counts[v as usize] += 1;
+        }
+        let c = Histogram::from_counts(counts.iter().enumerate().map(|(v, &n)| (v as f32, n)));
+        assert_eq!(a, b);
+        assert_eq!(a, c);
+        for q in [0.0, 0.1, 0.5, 0.77, 1.0] {
+            // the sorted values' ceil(q n)-th, at the centre of its quarter-code bin
+            let mut v = p.data().to_vec();
+            v.sort_by(f32::total_cmp);
+            let k = ((q * v.len() as f64).ceil() as usize).max(1) - 1;
+            assert_eq!(a.quantile(q), v[k] + 0.125, "{q}");
+        }
+        let nan = Plane::filled(4, 4, f32::NAN);
+        assert_eq!(percentile(&nan, 0.5), 127.5);
     }
 
     #[test]
