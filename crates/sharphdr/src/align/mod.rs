@@ -244,6 +244,9 @@ pub struct Reference {
     /// Per refinement level `l` (index `l - refine_end`): the smoothed reference and its
     /// smoothed usability mask.
     refine_levels: Vec<(Plane<f32>, Plane<f32>)>,
+    /// [`refine::usable_bound`] of the finest refinement level: the largest usable fraction
+    /// any frame's refinement can report (0 without refinement).
+    refine_bound: f64,
     /// The bitmaps made so far, by level and threshold quantile (the quantile depends on the
     /// pair, and most pairs share one): each a function of its key only, so which frame made
     /// it first does not change any result.
@@ -373,7 +376,11 @@ impl Reference {
         } else {
             vec![]
         };
+        let refine_bound = refine_levels.first().map_or(0.0, |(_, valid)| {
+            refine::usable_bound(valid, refine_stride(&pyr[refine_end]))
+        });
         Ok(Reference {
+            refine_bound,
             params: params.clone(),
             size: (w, h),
             levels,
@@ -496,9 +503,13 @@ impl Reference {
         // ---- Gauss-Newton refinement, coarse to fine ----
         let coarse_t = t;
         let mut trusted = false;
-        if let Some(r) = self.refine_from(&mov_pyr, t) {
-            t = r.0;
-            trusted = r.1 >= MIN_REFINE_USABLE;
+        // (a reference too dim or clipped to leave MIN_REFINE_USABLE usable at the finest
+        // level would fail the test below whatever the frame: not run)
+        if self.refine_bound >= MIN_REFINE_USABLE {
+            if let Some(r) = self.refine_from(&mov_pyr, t) {
+                t = r.0;
+                trusted = r.1 >= MIN_REFINE_USABLE;
+            }
         }
         // a refinement that wandered far from the bitmap result is not trusted
         let coarse_px = (1u64 << refine_start) as f64;
@@ -657,14 +668,22 @@ impl Reference {
                 (w, h),
                 sigma,
             );
-            // a quarter of the pixels suffice on large levels (accuracy is limited by the blur)
-            let stride = if ref_pyr[l].len() > 250_000 { 2 } else { 1 };
-            last = level.refine(t, 15, stride);
+            last = level.refine(t, 15, refine_stride(&ref_pyr[l]));
             if let Some(r) = last {
                 t = r.0;
             }
         }
         last
+    }
+}
+
+/// The refinement samples a quarter of the pixels on large levels (accuracy is limited by the
+/// blur).
+fn refine_stride(level: &Plane<f32>) -> usize {
+    if level.len() > 250_000 {
+        2
+    } else {
+        1
     }
 }
 

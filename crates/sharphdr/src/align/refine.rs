@@ -156,6 +156,31 @@ fn sample(p: &Plane<f32>, x: f64, y: f64) -> f32 {
     top + (bot - top) * fy
 }
 
+/// A pixel takes part in the refinement where both smoothed usability masks reach this.
+pub const FULLY_USABLE: f32 = 0.999;
+
+/// The fraction of the pixels sampled at `stride` (every `stride`-th row and column, as
+/// [`Level::refine`] samples) where the smoothed reference mask `ref_valid` reaches
+/// [`FULLY_USABLE`]: an upper bound of the fraction that [`Level::refine`] reports, which
+/// counts only such pixels among the same sampled ones.
+pub fn usable_bound(ref_valid: &Plane<f32>, stride: usize) -> f64 {
+    let stride = stride.max(1);
+    let (w, h) = (ref_valid.width(), ref_valid.height());
+    let sampled = w.div_ceil(stride) * h.div_ceil(stride);
+    let n = (0..h)
+        .step_by(stride)
+        .map(|y| {
+            ref_valid
+                .row(y)
+                .iter()
+                .step_by(stride)
+                .filter(|&&v| v >= FULLY_USABLE)
+                .count()
+        })
+        .sum::<usize>();
+    n as f64 / sampled.max(1) as f64
+}
+
 /// One level of the refinement: planes at this level and where the full-resolution centre
 /// lies in its coordinates.
 pub struct Level {
@@ -265,7 +290,7 @@ impl Level {
                         }
                         for x in (0..w).step_by(stride) {
                             let xf = x as f64;
-                            if xf < lo_x || xf > hi_x || self.ref_valid.get(x, y) < 0.999 {
+                            if xf < lo_x || xf > hi_x || self.ref_valid.get(x, y) < FULLY_USABLE {
                                 continue;
                             }
                             let (qx, qy) = (xf - cx, yf - cy);
@@ -274,7 +299,7 @@ impl Level {
                             if sx < lo_x || sx > hi_x || sy < lo_y || sy > hi_y {
                                 continue;
                             }
-                            if sample(&self.mov_valid, sx, sy) < 0.999 {
+                            if sample(&self.mov_valid, sx, sy) < FULLY_USABLE {
                                 continue;
                             }
                             let r =
