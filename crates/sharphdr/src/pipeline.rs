@@ -185,7 +185,7 @@ pub fn reconstruct_with(
         // the reference's pyramid and smoothed refinement levels are made once for all frames
         // (the same estimates as align::estimate per frame, bit for bit)
         let prepared =
-            align::Reference::new(&bracket.frames()[reference].codes.guide(), &params.align)?;
+            align::Reference::from_plane(bracket.frames()[reference].codes.guide(), &params.align)?;
         // frames in groups of `align_at_once` (each estimate holds a few full-size planes);
         // every estimate is independent of the others, so the grouping does not change them
         let order: Vec<usize> = (0..n).filter(|&i| i != reference).collect();

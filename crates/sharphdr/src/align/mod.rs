@@ -243,7 +243,11 @@ pub struct Reference {
     clip: (f64, f64),
     /// Per refinement level `l` (index `l - refine_end`): the smoothed reference and its
     /// smoothed usability mask.
-    refine_levels: Vec<(Plane<f32>, Plane<f32>)>,
+    /// Made on first use.
+    refine_levels: std::sync::OnceLock<Vec<(Plane<f32>, Plane<f32>)>>,
+    /// The smoothed usability mask of the finest refinement level (`None` without
+    /// refinement), made at once for [`Reference::refine_bound`].
+    end_mask: Option<Plane<f32>>,
     /// [`refine::usable_bound`] of the finest refinement level: the largest usable fraction
     /// any frame's refinement can report (0 without refinement).
     refine_bound: f64,
@@ -332,6 +336,12 @@ fn plane_level(p: &Plane<f32>) -> MovingLevel<impl Fn(usize, usize) -> f32 + Syn
 impl Reference {
     /// Prepares `reference` (grey codes in `[0, 255]`); errors as [`estimate`].
     pub fn new(reference: &Plane<f32>, params: &AlignParams) -> Result<Reference> {
+        Reference::from_plane(reference.clone(), params)
+    }
+
+    /// [`Reference::new`] of a plane it may keep (cleaned in place as the pyramid's full
+    /// level: no copy).
+    pub fn from_plane(reference: Plane<f32>, params: &AlignParams) -> Result<Reference> {
         let (w, h) = (reference.width(), reference.height());
         if w < MIN_SIDE || h < MIN_SIDE {
             return Err(Error::Numerical(format!(
@@ -362,22 +372,27 @@ impl Reference {
         // level above it (a start within a pixel or two of the optimum)
         let refine_start = (refine_end + 1).min(levels);
         let mtb_end = if params.subpixel { refine_end } else { 0 };
-        let pyr = clean_pyramid(reference, levels, true);
-        let refine_levels = if params.subpixel {
-            (refine_end..=refine_start)
-                .map(|l| {
-                    let sigma = refine_sigma(l, refine_end);
-                    (
-                        refine::gaussian(&pyr[l], sigma),
-                        refine::gaussian(&usable(&pyr[l]), sigma),
-                    )
-                })
-                .collect()
-        } else {
-            vec![]
-        };
-        let refine_bound = refine_levels.first().map_or(0.0, |(_, valid)| {
-            refine::usable_bound(valid, refine_stride(&pyr[refine_end]))
+        let mut full = reference;
+        full.data_mut()
+            .par_chunks_mut(1 << 16)
+            .for_each(|ch| ch.iter_mut().for_each(|v| *v = clean(*v)));
+        // (the same fractions as of the raw plane: they count cleaned values)
+        let clip = clip_fractions(&full);
+        let mut pyr = vec![full];
+        while pyr.len() <= levels {
+            let next = mtb::downsample(pyr.last().expect("non-empty"));
+            pyr.push(next);
+        }
+        // the finest refinement level's smoothed mask now (for the bound), the rest on first
+        // use (a frame whose refinement can run)
+        let end_mask = params.subpixel.then(|| {
+            refine::gaussian(
+                &usable(&pyr[refine_end]),
+                refine_sigma(refine_end, refine_end),
+            )
+        });
+        let refine_bound = end_mask.as_ref().map_or(0.0, |m| {
+            refine::usable_bound(m, refine_stride(&pyr[refine_end]))
         });
         Ok(Reference {
             refine_bound,
@@ -388,8 +403,9 @@ impl Reference {
             refine_start,
             mtb_end,
             pyr,
-            clip: clip_fractions(reference),
-            refine_levels,
+            clip,
+            end_mask,
+            refine_levels: std::sync::OnceLock::new(),
             bitmaps: std::sync::Mutex::new(Vec::new()),
             hists: (0..=levels).map(|_| std::sync::OnceLock::new()).collect(),
         })
@@ -454,6 +470,23 @@ impl Reference {
             )));
         }
         Ok(())
+    }
+
+    /// Per refinement level `l` (index `l - refine_end`): the smoothed reference and its
+    /// smoothed usability mask (the same for every frame; made once).
+    fn smoothed_levels(&self) -> &[(Plane<f32>, Plane<f32>)] {
+        self.refine_levels.get_or_init(|| {
+            (self.refine_end..=self.refine_start)
+                .map(|l| {
+                    let sigma = refine_sigma(l, self.refine_end);
+                    let mask = match (&self.end_mask, l == self.refine_end) {
+                        (Some(m), true) => m.clone(),
+                        _ => refine::gaussian(&usable(&self.pyr[l]), sigma),
+                    };
+                    (refine::gaussian(&self.pyr[l], sigma), mask)
+                })
+                .collect()
+        })
     }
 
     /// The reference's bitmaps at level `l` thresholded at its `q`-quantile, made once.
@@ -658,7 +691,7 @@ impl Reference {
         for l in (refine_end..=refine_start).rev() {
             let scale = (1u64 << l) as f64;
             let sigma = refine_sigma(l, refine_end);
-            let (r_smooth, rv_smooth) = &self.refine_levels[l - refine_end];
+            let (r_smooth, rv_smooth) = &self.smoothed_levels()[l - refine_end];
             let level = refine::Level::from_smoothed_reference(
                 r_smooth.clone(),
                 rv_smooth.clone(),

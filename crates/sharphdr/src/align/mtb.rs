@@ -409,28 +409,6 @@ impl Mtb {
             valid,
         }
     }
-
-    /// Word `i` of row `y` of `bits` shifted so that bit `j` holds pixel `64 i + j + sx`
-    /// (0 outside the row).
-    #[inline]
-    fn shifted_word(&self, bits: &[u64], y: usize, i: usize, sx: i64) -> u64 {
-        let q = sx.div_euclid(64);
-        let r = sx.rem_euclid(64) as u32;
-        let row = &bits[y * self.wpr..(y + 1) * self.wpr];
-        let get = |k: i64| -> u64 {
-            if k >= 0 && (k as usize) < self.wpr {
-                row[k as usize]
-            } else {
-                0
-            }
-        };
-        let k = i as i64 + q;
-        if r == 0 {
-            get(k)
-        } else {
-            (get(k) >> r) | (get(k + 1) << (64 - r))
-        }
-    }
 }
 
 /// XOR cost of `reference` against `moving` displaced by `(sx, sy)`: pixel p of the reference
@@ -439,26 +417,65 @@ impl Mtb {
 pub fn xor_cost(reference: &Mtb, moving: &Mtb, sx: i64, sy: i64) -> (u64, u64) {
     let (mut diff, mut count) = (0u64, 0u64);
     let h = reference.height.min(moving.height) as i64;
+    let (rw, mw) = (reference.wpr, moving.wpr);
+    // pixel x of the reference meets pixel x + sx of the moving frame: reference word i
+    // meets bits r.. of moving word i + q and bits ..r of word i + q + 1
+    let q = sx.div_euclid(64);
+    let r = sx.rem_euclid(64) as u32;
+    // reference words whose moving words i + q and i + q + 1 both lie inside the row
+    let lo = (-q).clamp(0, rw as i64) as usize;
+    let hi = (mw as i64 - 1 - q).clamp(lo as i64, rw as i64) as usize;
+    let word = |row: &[u64], k: i64| -> u64 {
+        if k >= 0 && (k as usize) < row.len() {
+            row[k as usize]
+        } else {
+            0
+        }
+    };
+    let shifted = |row: &[u64], i: usize| -> u64 {
+        let k = i as i64 + q;
+        if r == 0 {
+            word(row, k)
+        } else {
+            (word(row, k) >> r) | (word(row, k + 1) << (64 - r))
+        }
+    };
     for y in 0..h {
         let ym = y + sy;
         if ym < 0 || ym >= moving.height as i64 {
             continue;
         }
         let (y, ym) = (y as usize, ym as usize);
-        for i in 0..reference.wpr {
-            let rv = reference.valid[y * reference.wpr + i];
-            if rv == 0 {
-                continue;
-            }
-            let mv = moving.shifted_word(&moving.valid, ym, i, sx);
-            let both = rv & mv;
-            if both == 0 {
-                continue;
-            }
-            let rt = reference.thr[y * reference.wpr + i];
-            let mt = moving.shifted_word(&moving.thr, ym, i, sx);
-            diff += ((rt ^ mt) & both).count_ones() as u64;
+        let (rv, rt) = (
+            &reference.valid[y * rw..(y + 1) * rw],
+            &reference.thr[y * rw..(y + 1) * rw],
+        );
+        let (mv, mt) = (
+            &moving.valid[ym * mw..(ym + 1) * mw],
+            &moving.thr[ym * mw..(ym + 1) * mw],
+        );
+        let mut add = |i: usize, mvw: u64, mtw: u64| {
+            let both = rv[i] & mvw;
+            diff += ((rt[i] ^ mtw) & both).count_ones() as u64;
             count += both.count_ones() as u64;
+        };
+        for i in (0..lo).chain(hi..rw) {
+            add(i, shifted(mv, i), shifted(mt, i));
+        }
+        // the interior, no bounds to test (k = i + q and k + 1 inside the row)
+        let k0 = (lo as i64 + q) as usize;
+        let n = hi - lo;
+        if r == 0 {
+            for j in 0..n {
+                add(lo + j, mv[k0 + j], mt[k0 + j]);
+            }
+        } else {
+            let (mv, mt) = (&mv[k0..k0 + n + 1], &mt[k0..k0 + n + 1]);
+            for j in 0..n {
+                let v = (mv[j] >> r) | (mv[j + 1] << (64 - r));
+                let t = (mt[j] >> r) | (mt[j + 1] << (64 - r));
+                add(lo + j, v, t);
+            }
         }
     }
     (diff, count)
