@@ -36,23 +36,32 @@ pub fn downsample(p: &Plane<f32>) -> Plane<f32> {
 }
 
 /// Rotates a plane about its centre by nearest-neighbour sampling, NaN outside: the
-/// rotation of [`super::rigid::matrix`] with no shift. (The nearest sample is found as
-/// `floor(s + 0.5)` by truncation of non-negative values, which avoids a libm call per pixel;
-/// it differs from rounding half away from zero only where `s + 0.5` rounds up in floating
-/// point, i.e. `s` within one ulp below a half-integer.)
+/// rotation of [`super::rigid::matrix`] with no shift, each pixel taking the source pixel
+/// nearest its position (see [`rotate_row`] for how the positions are computed).
 pub fn rotate_nearest(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
     use rayon::prelude::*;
     let (w, h) = (p.width(), p.height());
-    assert!(
-        w < i32::MAX as usize && h < i32::MAX as usize,
-        "plane too large to rotate"
-    );
     if theta_deg == 0.0 {
         // the matrix is then the identity exactly (sin 0 = 0, cos 0 = 1, no offset), and
         // every pixel samples itself: a copy
         return p.clone();
     }
-    let m = super::rigid::matrix(
+    let m = rotation(theta_deg, w, h);
+    let mut out = Plane::<f32>::new(w, h);
+    out.data_mut()
+        .par_chunks_mut(w.max(1))
+        .enumerate()
+        .for_each(|(y, row)| rotate_row(&m, w, h, y, row, &|x, y| p.data()[y * w + x]));
+    out
+}
+
+/// The matrix of a rotation by `theta_deg` about the centre of a `w` x `h` plane.
+fn rotation(theta_deg: f64, w: usize, h: usize) -> [f64; 6] {
+    assert!(
+        w < i32::MAX as usize && h < i32::MAX as usize,
+        "plane too large to rotate"
+    );
+    super::rigid::matrix(
         &super::Transform {
             dx: 0.0,
             dy: 0.0,
@@ -60,32 +69,45 @@ pub fn rotate_nearest(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
         },
         w,
         h,
-    );
-    let mut out = Plane::<f32>::new(w, h);
-    out.data_mut()
-        .par_chunks_mut(w.max(1))
-        .enumerate()
-        .for_each(|(y, row)| {
-            let yf = y as f64;
-            let (bx, by) = (m[1] * yf + m[2] + 0.5, m[4] * yf + m[5] + 0.5);
-            for (x, v) in row.iter_mut().enumerate() {
-                let xf = x as f64;
-                let (fx, fy) = (m[0] * xf + bx, m[3] * xf + by);
-                *v = if fx >= 0.0 && fy >= 0.0 {
-                    // through i32 (a cheaper conversion): the same index below 2^31, and a
-                    // saturated one (at least w or h, so outside as before) above it
-                    let (ix, iy) = (fx as i32 as usize, fy as i32 as usize);
-                    if ix < w && iy < h {
-                        p.data()[iy * w + ix]
-                    } else {
-                        f32::NAN
-                    }
-                } else {
-                    f32::NAN
-                };
-            }
-        });
-    out
+    )
+}
+
+/// Fractional bits of [`rotate_row`]'s fixed-point positions.
+const FRACTION_BITS: u32 = 24;
+
+/// Row `y` of the nearest-neighbour rotation by the matrix `m` of a `w` x `h` plane whose
+/// value at an integer pixel is `sample(x, y)`, NaN outside. The source position of pixel
+/// `x`, plus one half, is `base + x step` in fixed point with [`FRACTION_BITS`] fractional
+/// bits (base and step rounded once per row from the `f64` matrix; exact integer products
+/// after that, so no error accumulates along the row: at most `x 2^-25` px, 6e-5 px at x =
+/// 2000), and its integer part is the nearest pixel. Sides below 2^31 keep every product
+/// within `i64`. Integer arithmetic instead of a float-to-integer conversion per pixel:
+/// the full-resolution rotation of the bitmap search's fallback costs about half.
+#[inline(always)]
+fn rotate_row(
+    m: &[f64; 6],
+    w: usize,
+    h: usize,
+    y: usize,
+    out: &mut [f32],
+    sample: &impl Fn(usize, usize) -> f32,
+) {
+    let one = (1u64 << FRACTION_BITS) as f64;
+    let yf = y as f64;
+    let bx = ((m[1] * yf + m[2] + 0.5) * one).floor() as i64;
+    let by = ((m[4] * yf + m[5] + 0.5) * one).floor() as i64;
+    let (sx, sy) = ((m[0] * one).round() as i64, (m[3] * one).round() as i64);
+    let (wu, hu) = (w as u64, h as u64);
+    for (x, v) in out.iter_mut().enumerate() {
+        let (qx, qy) = (bx + x as i64 * sx, by + x as i64 * sy);
+        // a negative position becomes a huge unsigned one: outside
+        let (ix, iy) = ((qx >> FRACTION_BITS) as u64, (qy >> FRACTION_BITS) as u64);
+        *v = if ix < wu && iy < hu {
+            sample(ix as usize, iy as usize)
+        } else {
+            f32::NAN
+        };
+    }
 }
 
 /// Median of the finite values of `p` (see [`percentile`]).
@@ -325,10 +347,6 @@ impl Mtb {
         med: f32,
         sample: &(impl Fn(usize, usize) -> f32 + Sync),
     ) -> Mtb {
-        assert!(
-            w < i32::MAX as usize && h < i32::MAX as usize,
-            "plane too large to rotate"
-        );
         if theta_deg == 0.0 {
             // the identity exactly, as in rotate_nearest
             return Mtb::build(
@@ -342,34 +360,13 @@ impl Mtb {
                 }),
             );
         }
-        let m = super::rigid::matrix(
-            &super::Transform {
-                dx: 0.0,
-                dy: 0.0,
-                theta_deg,
-            },
+        let m = rotation(theta_deg, w, h);
+        Mtb::build(
             w,
             h,
-        );
-        let fill = |y: usize, buf: &mut [f32]| {
-            let yf = y as f64;
-            let (bx, by) = (m[1] * yf + m[2] + 0.5, m[4] * yf + m[5] + 0.5);
-            for (x, v) in buf.iter_mut().enumerate() {
-                let xf = x as f64;
-                let (fx, fy) = (m[0] * xf + bx, m[3] * xf + by);
-                *v = if fx >= 0.0 && fy >= 0.0 {
-                    let (ix, iy) = (fx as i32 as usize, fy as i32 as usize);
-                    if ix < w && iy < h {
-                        sample(ix, iy)
-                    } else {
-                        f32::NAN
-                    }
-                } else {
-                    f32::NAN
-                };
-            }
-        };
-        Mtb::build(w, h, med, &Filled(fill))
+            med,
+            &Filled(|y: usize, buf: &mut [f32]| rotate_row(&m, w, h, y, buf, sample)),
+        )
     }
 
     /// Bitmaps of the `w` x `h` plane of `rows`, thresholded at `med`; rows in parallel.
