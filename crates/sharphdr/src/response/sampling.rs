@@ -185,10 +185,19 @@ pub(crate) fn select_with(
     let g2 = flat;
     let stride = (((w * h) as f64 / 400_000.0).sqrt().floor() as usize).max(1);
     let nb = 256usize.div_ceil(BAND);
-    let mut bands: Vec<Vec<(f32, usize)>> = vec![Vec::new(); nb];
-    // one pixel in from the border: the gradient there is one-sided
-    for y in (1..h.saturating_sub(1)).step_by(stride) {
-        for x in (1..w.saturating_sub(1)).step_by(stride) {
+    // the candidates of the grid, by number k (row-major: k's order is the pixel index's),
+    // each as (flatness, k) in its code band; a first pass finds each candidate's band and
+    // the band sizes, so that the bands are allocated once at their size (half the memory
+    // of (flatness, index) pairs, no regrowth)
+    let (xs, ys): (Vec<usize>, Vec<usize>) = (
+        (1..w.saturating_sub(1)).step_by(stride).collect(),
+        (1..h.saturating_sub(1)).step_by(stride).collect(),
+    );
+    let nx = xs.len();
+    let mut band_of = vec![u8::MAX; nx * ys.len()];
+    let mut sizes = vec![0usize; nb];
+    for (j, &y) in ys.iter().enumerate() {
+        for (i, &x) in xs.iter().enumerate() {
             let idx = y * w + x;
             let z = round_code(code(idx));
             if !(1.0..=254.0).contains(&z) {
@@ -197,9 +206,20 @@ pub(crate) fn select_with(
             if !valid(idx) {
                 continue;
             }
-            bands[z as usize / BAND].push((g2.data()[idx], idx));
+            let b = z as usize / BAND;
+            band_of[j * nx + i] = b as u8;
+            sizes[b] += 1;
         }
     }
+    let mut bands: Vec<Vec<(f32, u32)>> = sizes.iter().map(|&n| Vec::with_capacity(n)).collect();
+    for (k, &b) in band_of.iter().enumerate() {
+        if b != u8::MAX {
+            let idx = ys[k / nx] * w + xs[k % nx];
+            // at most (w h) / stride^2 < 1.6 million candidates: a u32
+            bands[b as usize].push((g2.data()[idx], k as u32));
+        }
+    }
+    let index_of = |k: u32| ys[k as usize / nx] * w + xs[k as usize % nx];
     // the flattest fraction of each band
     for b in bands.iter_mut() {
         let keep = ((b.len() as f64 * FLAT_FRACTION).ceil() as usize).min(b.len());
@@ -238,7 +258,7 @@ pub(crate) fn select_with(
             continue;
         }
         for k in rand::seq::index::sample(&mut rng, b.len(), q).into_iter() {
-            out.push(b[k].1);
+            out.push(index_of(b[k].1));
         }
     }
     out.sort_unstable();
