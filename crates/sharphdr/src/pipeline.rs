@@ -459,11 +459,14 @@ pub fn check_budget(shape: &Shape, deblur: bool, budget: u64) -> Result<()> {
 /// Fixed overhead of a run (binary, thread stacks, allocator slack, decoder scratch), bytes.
 const BASE_BYTES: u64 = 96 << 20;
 /// Memory of the prepared alignment reference per pixel of the frame (its guide plane,
-/// pyramid and smoothed refinement levels), bytes.
+/// pyramid and smoothed refinement levels; its bitmaps, a quarter byte per pixel at full
+/// resolution for each frame's threshold, are counted in [`ALIGN_BYTES_PER_PIXEL`]), bytes.
 const ALIGN_REFERENCE_BYTES_PER_PIXEL: u64 = 6;
-/// Working memory of one alignment estimate per pixel of the frame (the moving guide plane and
-/// its pyramid), bytes: on 7 x 24 MP two frames at a time peak 51 MiB above one at a time
-/// (848 vs 797 MiB); 5 leaves a margin.
+/// Working memory of one alignment estimate per pixel of the frame, bytes: on 7 x 24 MP two
+/// frames at a time peaked 51 MiB above one at a time (848 vs 797 MiB) when an estimate held
+/// the frame's full-size `f32` guide plane; it now holds the half level and pyramid (1.3
+/// bytes), bitmaps (a quarter byte each for it and the reference) and row buffers, so 5 is a
+/// wide margin.
 const ALIGN_BYTES_PER_PIXEL: u64 = 5;
 /// Working memory of the joint deblurring, in `f32` frame-sized images (latent image,
 /// gradients, conjugate-gradient vectors, FFT buffers): conservative (5 x 3 MP with
