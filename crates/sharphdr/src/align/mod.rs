@@ -780,6 +780,25 @@ mod tests {
             (t.dx - dx).abs() <= 0.5 && (t.dy - dy).abs() <= 0.5 && t.theta_deg.abs() <= 0.05,
             "{t:?}"
         );
+        // the same fallback from compact codes (8-bit and 16-bit grey): the full-resolution
+        // level sampled from the codes, its histogram counted by code, the same estimate
+        let prepared = Reference::new(&r, &AlignParams::default()).unwrap();
+        let bits = |t: Transform| (t.dx.to_bits(), t.dy.to_bits(), t.theta_deg.to_bits());
+        let c8 = Codes::new(
+            w,
+            h,
+            1,
+            CodeData::U8(m.data().iter().map(|&v| v as u8).collect()),
+        );
+        let c16 = Codes::new(
+            w,
+            h,
+            1,
+            CodeData::U16(m.data().iter().map(|&v| v as u16 * 257).collect()),
+        );
+        for c in [c8, c16] {
+            assert_eq!(bits(prepared.estimate_codes(&c).unwrap()), bits(t));
+        }
     }
 
     /// The estimate from compact codes is the estimate from their guide plane, bit for bit

@@ -460,8 +460,11 @@ pub fn xor_cost(reference: &Mtb, moving: &Mtb, sx: i64, sy: i64) -> (u64, u64) {
             add(i, shifted(mv, i), shifted(mt, i));
         }
         // the interior, no bounds to test (k = i + q and k + 1 inside the row)
-        let k0 = (lo as i64 + q) as usize;
         let n = hi - lo;
+        if n == 0 {
+            continue;
+        }
+        let k0 = (lo as i64 + q) as usize;
         if r == 0 {
             for j in 0..n {
                 add(lo + j, mv[k0 + j], mt[k0 + j]);
@@ -523,6 +526,16 @@ mod tests {
             (70, 5),
             (-149, 0),
         ] {
+            assert_eq!(
+                xor_cost(&Mtb::new(&a), &Mtb::new(&b), sx, sy),
+                naive(&a, &b, sx, sy),
+                "{sx},{sy}"
+            );
+        }
+        // one partial word per row, and shifts past the width
+        let a = Plane::from_fn(37, 9, |_, _| rnd());
+        let b = Plane::from_fn(37, 9, |_, _| rnd());
+        for &(sx, sy) in &[(0, 0), (5, 1), (-7, -2), (36, 0), (-40, 3), (200, 0)] {
             assert_eq!(
                 xor_cost(&Mtb::new(&a), &Mtb::new(&b), sx, sy),
                 naive(&a, &b, sx, sy),
