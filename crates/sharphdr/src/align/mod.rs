@@ -259,66 +259,12 @@ pub struct Reference {
     hists: Vec<std::sync::OnceLock<mtb::Histogram>>,
 }
 
-/// One level of a moving frame for the bitmap search: its size, its cleaned value at an
-/// integer pixel, and the histogram of those values (thresholds of all its rotations).
+/// One level of a moving frame for the bitmap search: its size and its cleaned value at an
+/// integer pixel.
 struct MovingLevel<S> {
     w: usize,
     h: usize,
     sample: S,
-    hist: mtb::Histogram,
-}
-
-impl<S: Fn(usize, usize) -> f32 + Sync> MovingLevel<S> {
-    fn new(w: usize, h: usize, sample: S) -> Self {
-        let hist = mtb::Histogram::of_fn(w, h, &sample);
-        MovingLevel { w, h, sample, hist }
-    }
-}
-
-/// The [`mtb::Histogram`] of the values `value(c)` of channel `g` of interleaved codes with
-/// `nc` channels (the same as of the values one by one: each distinct code counted first).
-fn code_histogram<T: Copy + Into<u32> + Sync>(
-    data: &[T],
-    nc: usize,
-    g: usize,
-    value: impl Fn(u32) -> f32,
-) -> mtb::Histogram {
-    let codes = 1usize << (8 * std::mem::size_of::<T>());
-    let counts = data
-        .par_chunks(nc * (1 << 20))
-        .map(|c| {
-            // four interleaved counts (a dim frame repeats a few codes: no store-to-load
-            // chain on a repeated one)
-            let mut n = vec![[0u32; 4]; codes];
-            let mut quads = c.chunks_exact(4 * nc);
-            for q in &mut quads {
-                for k in 0..4 {
-                    n[q[k * nc + g].into() as usize][k] += 1;
-                }
-            }
-            for px in quads.remainder().chunks_exact(nc) {
-                n[px[g].into() as usize][0] += 1;
-            }
-            n.iter()
-                .map(|s| s.iter().map(|&v| v as u64).sum())
-                .collect::<Vec<u64>>()
-        })
-        .reduce(
-            || vec![0u64; codes],
-            |mut a, b| {
-                for (x, y) in a.iter_mut().zip(b) {
-                    *x += y;
-                }
-                a
-            },
-        );
-    mtb::Histogram::from_counts(
-        counts
-            .iter()
-            .enumerate()
-            .filter(|(_, &n)| n > 0)
-            .map(|(c, &n)| (value(c as u32), n)),
-    )
 }
 
 /// A level of a cleaned pyramid as a [`MovingLevel`].
@@ -329,7 +275,6 @@ fn plane_level(p: &Plane<f32>) -> MovingLevel<impl Fn(usize, usize) -> f32 + Syn
         w,
         h: p.height(),
         sample: move |x: usize, y: usize| data[y * w + x],
-        hist: mtb::Histogram::of(data),
     }
 }
 
@@ -418,8 +363,10 @@ impl Reference {
         let mov_pyr = clean_pyramid(moving, self.levels, self.mtb_end == 0);
         let (w, h) = self.size;
         let data = moving.data();
-        self.estimate_from(mov_pyr, clip_fractions(moving), &move || {
-            MovingLevel::new(w, h, move |x: usize, y: usize| clean(data[y * w + x]))
+        self.estimate_from(mov_pyr, clip_fractions(moving), &move || MovingLevel {
+            w,
+            h,
+            sample: move |x: usize, y: usize| clean(data[y * w + x]),
         })
     }
 
@@ -445,19 +392,17 @@ impl Reference {
         let (w, h) = self.size;
         let (g, nc) = (moving.guide_index(), moving.n_channels());
         // the full-resolution level samples the codes (no clean needed: codes are in
-        // [0, 255]); its histogram counts the code values first
+        // [0, 255])
         match moving.data() {
             CodeData::U8(d) => self.estimate_from(v, clip, &move || MovingLevel {
                 w,
                 h,
                 sample: move |x: usize, y: usize| d[(y * w + x) * nc + g] as f32,
-                hist: code_histogram(d, nc, g, |c| c as f32),
             }),
             CodeData::U16(d) => self.estimate_from(v, clip, &move || MovingLevel {
                 w,
                 h,
                 sample: move |x: usize, y: usize| d[(y * w + x) * nc + g] as f32 / 257.0,
-                hist: code_histogram(d, nc, g, |c| c as f32 / 257.0),
             }),
         }
     }
@@ -572,10 +517,12 @@ impl Reference {
     }
 
     /// One level of the bitmap search: the full search at the coarsest level, else +-1 pixel
-    /// and +-`angle_steps` angle steps around `t` (full-resolution units in and out). The
-    /// moving level's rotations are thresholded at the pair's quantile of the level itself
-    /// (one threshold for all of them, so that their costs compare the same bitmaps of the
-    /// frame), the reference at its own.
+    /// and +-`angle_steps` angle steps around `t` (full-resolution units in and out). Each
+    /// rotation of the moving level is thresholded at the pair's quantile of its values inside
+    /// the frame, the reference at its own. (One threshold per level for all rotations, from
+    /// the unrotated level, was tried: a little faster, the same estimates on the dev and big
+    /// brackets but for two, one of them on the shipped sample 0.14 degree farther from the
+    /// truth.)
     fn bitmap_level<S: Fn(usize, usize) -> f32 + Sync>(
         &self,
         l: usize,
@@ -614,7 +561,6 @@ impl Reference {
                 .collect();
             (angles, shifts)
         };
-        let threshold = mov.hist.quantile(quantile);
         let min_overlap = (rm.width as u64 * rm.height as u64 / 20).max(16);
         // for each angle: the moving level rotated, then the best shift s' of it; the
         // motion's shift is d = A s' (see mtb::rotate_nearest)
@@ -622,7 +568,7 @@ impl Reference {
         let results: Vec<(f64, f64, f64, f64)> = angles
             .par_iter()
             .map(|&th| {
-                let mm = mtb::Mtb::rotated(mov.w, mov.h, th, threshold, &mov.sample);
+                let mm = mtb::Mtb::rotated_quantile(mov.w, mov.h, th, quantile, &mov.sample);
                 let (s, c) = th.to_radians().sin_cos();
                 // s' = A^T d
                 let bx = (c * centre_d.0 - s * centre_d.1).round() as i64;
@@ -830,13 +776,6 @@ mod tests {
         for (nc, bits) in [(3, 8), (1, 16)] {
             let r = mk(0.0, 0.0, nc, bits);
             let m = mk(3.3, -2.1, nc, bits);
-            let g = m.guide_index();
-            let of_fn = mtb::Histogram::of_fn(w, h, &|x: usize, y: usize| clean(m.get(g, x, y)));
-            let by_codes = match m.data() {
-                CodeData::U8(d) => code_histogram(d, nc, g, |c| c as f32),
-                CodeData::U16(d) => code_histogram(d, nc, g, |c| c as f32 / 257.0),
-            };
-            assert_eq!(of_fn, by_codes);
             let (l1, clip) = half_level_of_codes(&m);
             let pyr = clean_pyramid(&m.guide(), 1, false);
             assert_eq!(l1, pyr[1]);

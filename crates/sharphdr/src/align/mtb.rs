@@ -178,14 +178,36 @@ impl Histogram {
         Histogram { bins }
     }
 
-    /// The histogram of values given with their counts.
-    pub fn from_counts(counts: impl Iterator<Item = (f32, u64)>) -> Histogram {
-        let mut b = vec![0u64; 1025];
-        for (v, n) in counts {
-            b[bin(v)] += n;
-        }
-        b.truncate(1024);
-        Histogram { bins: b }
+    /// The histogram of the `w` x `h` plane whose row `y` is written by `fill(y, row)` (rows
+    /// in parallel).
+    pub fn of_rows(w: usize, h: usize, fill: &(impl Fn(usize, &mut [f32]) + Sync)) -> Histogram {
+        use rayon::prelude::*;
+        let bins = (0..h)
+            .into_par_iter()
+            .fold(
+                || (vec![0u64; 1025], vec![0.0f32; w]),
+                |(mut acc, mut row), y| {
+                    fill(y, &mut row);
+                    for &v in &row {
+                        acc[bin(v)] += 1;
+                    }
+                    (acc, row)
+                },
+            )
+            .map(|(mut v, _)| {
+                v.truncate(1024);
+                v
+            })
+            .reduce(
+                || vec![0u64; 1024],
+                |mut a, b| {
+                    for (x, y) in a.iter_mut().zip(b) {
+                        *x += y;
+                    }
+                    a
+                },
+            );
+        Histogram { bins }
     }
 
     /// The histogram of the values `sample(x, y)` over a `w` x `h` grid (rows in parallel).
@@ -367,6 +389,28 @@ impl Mtb {
             med,
             &Filled(|y: usize, buf: &mut [f32]| rotate_row(&m, w, h, y, buf, sample)),
         )
+    }
+
+    /// The bitmaps of the rotation by `theta_deg` of the `w` x `h` plane `sample` (as
+    /// [`Mtb::rotated`]) thresholded at the rotation's own `q`-quantile (of its values inside
+    /// the frame): the same bits as `Mtb::with_quantile(&rotate_nearest(p, theta_deg), q)`,
+    /// without the rotated plane (its rows are made twice, for the histogram, then the bits).
+    pub fn rotated_quantile(
+        w: usize,
+        h: usize,
+        theta_deg: f64,
+        q: f64,
+        sample: &(impl Fn(usize, usize) -> f32 + Sync),
+    ) -> Mtb {
+        let hist = if theta_deg == 0.0 {
+            Histogram::of_fn(w, h, sample)
+        } else {
+            let m = rotation(theta_deg, w, h);
+            Histogram::of_rows(w, h, &|y: usize, row: &mut [f32]| {
+                rotate_row(&m, w, h, y, row, sample)
+            })
+        };
+        Mtb::rotated(w, h, theta_deg, hist.quantile(q), sample)
     }
 
     /// Bitmaps of the `w` x `h` plane of `rows`, thresholded at `med`; rows in parallel.
@@ -562,6 +606,10 @@ mod tests {
             let a = Mtb::rotated(203, 97, th, med, &|x: usize, y: usize| p.get(x, y));
             let rot = rotate_nearest(&p, th);
             assert_eq!(a, Mtb::with_threshold(&rot, med), "{th}");
+            for q in [0.3, 0.5, 0.8] {
+                let b = Mtb::rotated_quantile(203, 97, th, q, &|x: usize, y: usize| p.get(x, y));
+                assert_eq!(b, Mtb::with_quantile(&rot, q), "{th} {q}");
+            }
             // bit by bit
             for y in 0..97 {
                 for x in 0..203 {
@@ -585,18 +633,16 @@ mod tests {
         }
     }
 
-    /// Histogram quantiles: a plane's, from values one by one, and from counts agree; NaN
+    /// Histogram quantiles: a plane's, from values one by one, and from rows agree; NaN
     /// is not counted; an empty histogram answers 127.5.
     #[test]
     fn histogram_quantiles_agree() {
         let p = Plane::from_fn(301, 7, |x, y| ((x * 7 + y * 13) % 256) as f32);
         let a = Histogram::of(p.data());
         let b = Histogram::of_fn(301, 7, &|x: usize, y: usize| p.get(x, y));
-        let mut counts = vec![0u64; 256];
-        for &v in p.data() {
-            counts[v as usize] += 1;
-        }
-        let c = Histogram::from_counts(counts.iter().enumerate().map(|(v, &n)| (v as f32, n)));
+        let c = Histogram::of_rows(301, 7, &|y: usize, row: &mut [f32]| {
+            row.copy_from_slice(p.row(y))
+        });
         assert_eq!(a, b);
         assert_eq!(a, c);
         for q in [0.0, 0.1, 0.5, 0.77, 1.0] {
