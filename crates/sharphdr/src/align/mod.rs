@@ -108,33 +108,25 @@ fn clean(v: f32) -> f32 {
 /// when `!full` and then never built: level 1 is made from the raw plane in one pass,
 /// cleaning on the way (the same sums as cleaning first, so the same bits).
 fn clean_pyramid(p: &Plane<f32>, levels: usize, full: bool) -> Vec<Plane<f32>> {
-    let mut v: Vec<Plane<f32>> = Vec::with_capacity(levels + 1);
     if full {
-        let mut c = p.clone();
-        c.data_mut()
-            .par_chunks_mut(1 << 16)
-            .for_each(|ch| ch.iter_mut().for_each(|v| *v = clean(*v)));
-        v.push(c);
-    } else {
-        v.push(Plane::new(0, 0));
-        // level 1 straight from the raw plane
-        let (w, h) = (p.width() / 2, p.height() / 2);
-        let mut l1 = Plane::<f32>::new(w, h);
-        l1.data_mut()
-            .par_chunks_mut(w.max(1))
-            .enumerate()
-            .for_each(|(y, row)| {
-                let (a, b) = (p.row(2 * y), p.row(2 * y + 1));
-                for (x, o) in row.iter_mut().enumerate() {
-                    *o = 0.25
-                        * (clean(a[2 * x])
-                            + clean(a[2 * x + 1])
-                            + clean(b[2 * x])
-                            + clean(b[2 * x + 1]));
-                }
-            });
-        v.push(l1);
+        return clean_pyramid_of(p.clone(), levels);
     }
+    extend_pyramid(
+        vec![Plane::new(0, 0), mtb::downsample_with(p, clean)],
+        levels,
+    )
+}
+
+/// [`clean_pyramid`] with level 0, of a plane it may keep (cleaned in place).
+fn clean_pyramid_of(mut p: Plane<f32>, levels: usize) -> Vec<Plane<f32>> {
+    p.data_mut()
+        .par_chunks_mut(1 << 16)
+        .for_each(|ch| ch.iter_mut().for_each(|v| *v = clean(*v)));
+    extend_pyramid(vec![p], levels)
+}
+
+/// `v` (levels `0..v.len()`, the last one built) halved on to levels `0..=levels`.
+fn extend_pyramid(mut v: Vec<Plane<f32>>, levels: usize) -> Vec<Plane<f32>> {
     while v.len() <= levels {
         let next = mtb::downsample(v.last().expect("non-empty"));
         v.push(next);
@@ -242,8 +234,7 @@ pub struct Reference {
     pyr: Vec<Plane<f32>>,
     clip: (f64, f64),
     /// Per refinement level `l` (index `l - refine_end`): the smoothed reference and its
-    /// smoothed usability mask.
-    /// Made on first use.
+    /// smoothed usability mask, made on first use ([`Reference::smoothed_levels`]).
     refine_levels: std::sync::OnceLock<Vec<(Plane<f32>, Plane<f32>)>>,
     /// The smoothed usability mask of the finest refinement level (`None` without
     /// refinement), made at once for [`Reference::refine_bound`].
@@ -317,17 +308,9 @@ impl Reference {
         // level above it (a start within a pixel or two of the optimum)
         let refine_start = (refine_end + 1).min(levels);
         let mtb_end = if params.subpixel { refine_end } else { 0 };
-        let mut full = reference;
-        full.data_mut()
-            .par_chunks_mut(1 << 16)
-            .for_each(|ch| ch.iter_mut().for_each(|v| *v = clean(*v)));
+        let pyr = clean_pyramid_of(reference, levels);
         // (the same fractions as of the raw plane: they count cleaned values)
-        let clip = clip_fractions(&full);
-        let mut pyr = vec![full];
-        while pyr.len() <= levels {
-            let next = mtb::downsample(pyr.last().expect("non-empty"));
-            pyr.push(next);
-        }
+        let clip = clip_fractions(&pyr[0]);
         // the finest refinement level's smoothed mask now (for the bound), the rest on first
         // use (a frame whose refinement can run)
         let end_mask = params.subpixel.then(|| {
@@ -381,14 +364,7 @@ impl Reference {
             return self.estimate(&moving.guide());
         }
         let (l1, clip) = half_level_of_codes(moving);
-        let mut v: Vec<Plane<f32>> = Vec::with_capacity(self.levels + 1);
-        v.push(Plane::new(0, 0));
-        v.push(l1);
-        while v.len() <= self.levels {
-            let next = mtb::downsample(v.last().expect("non-empty"));
-            v.push(next);
-        }
-        v.truncate(self.levels + 1);
+        let v = extend_pyramid(vec![Plane::new(0, 0), l1], self.levels);
         let (w, h) = self.size;
         let (g, nc) = (moving.guide_index(), moving.n_channels());
         // the full-resolution level samples the codes (no clean needed: codes are in
@@ -424,8 +400,8 @@ impl Reference {
             (self.refine_end..=self.refine_start)
                 .map(|l| {
                     let sigma = refine_sigma(l, self.refine_end);
-                    let mask = match (&self.end_mask, l == self.refine_end) {
-                        (Some(m), true) => m.clone(),
+                    let mask = match &self.end_mask {
+                        Some(m) if l == self.refine_end => m.clone(),
                         _ => refine::gaussian(&usable(&self.pyr[l]), sigma),
                     };
                     (refine::gaussian(&self.pyr[l], sigma), mask)

@@ -20,6 +20,11 @@ pub const CLIP_HIGH: f32 = 254.0;
 /// Halves a plane by 2x2 box averaging (odd last row/column dropped). Level pixel `i` covers
 /// pixels `2i` and `2i + 1`. NaN (outside) propagates.
 pub fn downsample(p: &Plane<f32>) -> Plane<f32> {
+    downsample_with(p, |v| v)
+}
+
+/// [`downsample`] of the plane of values `f(v)` (rows in parallel), without making it.
+pub fn downsample_with(p: &Plane<f32>, f: impl Fn(f32) -> f32 + Sync) -> Plane<f32> {
     use rayon::prelude::*;
     let (w, h) = (p.width() / 2, p.height() / 2);
     let mut out = Plane::<f32>::new(w, h);
@@ -29,7 +34,7 @@ pub fn downsample(p: &Plane<f32>) -> Plane<f32> {
         .for_each(|(y, row)| {
             let (a, b) = (p.row(2 * y), p.row(2 * y + 1));
             for (x, o) in row.iter_mut().enumerate() {
-                *o = 0.25 * (a[2 * x] + a[2 * x + 1] + b[2 * x] + b[2 * x + 1]);
+                *o = 0.25 * (f(a[2 * x]) + f(a[2 * x + 1]) + f(b[2 * x]) + f(b[2 * x + 1]));
             }
         });
     out
@@ -41,18 +46,35 @@ pub fn downsample(p: &Plane<f32>) -> Plane<f32> {
 pub fn rotate_nearest(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
     use rayon::prelude::*;
     let (w, h) = (p.width(), p.height());
-    if theta_deg == 0.0 {
-        // the matrix is then the identity exactly (sin 0 = 0, cos 0 = 1, no offset), and
-        // every pixel samples itself: a copy
-        return p.clone();
-    }
-    let m = rotation(theta_deg, w, h);
+    let sample = |x: usize, y: usize| p.data()[y * w + x];
+    let rows = rotated_rows(w, h, theta_deg, &sample);
     let mut out = Plane::<f32>::new(w, h);
     out.data_mut()
         .par_chunks_mut(w.max(1))
         .enumerate()
-        .for_each(|(y, row)| rotate_row(&m, w, h, y, row, &|x, y| p.data()[y * w + x]));
+        .for_each(|(y, row)| rows(y, row));
     out
+}
+
+/// The rows `(y, row)` of the nearest-neighbour rotation by `theta_deg` about the centre of
+/// the `w` x `h` plane `sample`: [`rotate_row`], or, at angle 0 (where the matrix is the
+/// identity exactly: sin 0 = 0, cos 0 = 1, no offset, and every pixel samples itself), the
+/// plane's own rows.
+fn rotated_rows<'a>(
+    w: usize,
+    h: usize,
+    theta_deg: f64,
+    sample: &'a (impl Fn(usize, usize) -> f32 + Sync),
+) -> impl Fn(usize, &mut [f32]) + Sync + 'a {
+    let m = (theta_deg != 0.0).then(|| rotation(theta_deg, w, h));
+    move |y: usize, row: &mut [f32]| match &m {
+        Some(m) => rotate_row(m, w, h, y, row, sample),
+        None => {
+            for (x, v) in row.iter_mut().enumerate() {
+                *v = sample(x, y);
+            }
+        }
+    }
 }
 
 /// The matrix of a rotation by `theta_deg` about the centre of a `w` x `h` plane.
@@ -142,6 +164,14 @@ pub struct Histogram {
     bins: Vec<u64>,
 }
 
+/// Bin-wise sum of two histograms' counts.
+fn add_counts(mut a: Vec<u64>, b: Vec<u64>) -> Vec<u64> {
+    for (x, y) in a.iter_mut().zip(b) {
+        *x += y;
+    }
+    a
+}
+
 impl Histogram {
     /// The histogram of `data` (chunks in parallel; exact counts, so the same whatever the
     /// thread count).
@@ -166,15 +196,7 @@ impl Histogram {
                     .map(|b| sub.iter().map(|h| h[b] as u64).sum())
                     .collect::<Vec<u64>>()
             })
-            .reduce(
-                || vec![0u64; 1024],
-                |mut a, b| {
-                    for (x, y) in a.iter_mut().zip(b) {
-                        *x += y;
-                    }
-                    a
-                },
-            );
+            .reduce(|| vec![0u64; 1024], add_counts);
         Histogram { bins }
     }
 
@@ -198,45 +220,7 @@ impl Histogram {
                 v.truncate(1024);
                 v
             })
-            .reduce(
-                || vec![0u64; 1024],
-                |mut a, b| {
-                    for (x, y) in a.iter_mut().zip(b) {
-                        *x += y;
-                    }
-                    a
-                },
-            );
-        Histogram { bins }
-    }
-
-    /// The histogram of the values `sample(x, y)` over a `w` x `h` grid (rows in parallel).
-    pub fn of_fn(w: usize, h: usize, sample: &(impl Fn(usize, usize) -> f32 + Sync)) -> Histogram {
-        use rayon::prelude::*;
-        let bins = (0..h)
-            .into_par_iter()
-            .fold(
-                || vec![0u64; 1025],
-                |mut acc, y| {
-                    for x in 0..w {
-                        acc[bin(sample(x, y))] += 1;
-                    }
-                    acc
-                },
-            )
-            .map(|mut v| {
-                v.truncate(1024);
-                v
-            })
-            .reduce(
-                || vec![0u64; 1024],
-                |mut a, b| {
-                    for (x, y) in a.iter_mut().zip(b) {
-                        *x += y;
-                    }
-                    a
-                },
-            );
+            .reduce(|| vec![0u64; 1024], add_counts);
         Histogram { bins }
     }
 
@@ -369,26 +353,7 @@ impl Mtb {
         med: f32,
         sample: &(impl Fn(usize, usize) -> f32 + Sync),
     ) -> Mtb {
-        if theta_deg == 0.0 {
-            // the identity exactly, as in rotate_nearest
-            return Mtb::build(
-                w,
-                h,
-                med,
-                &Filled(|y: usize, buf: &mut [f32]| {
-                    for (x, v) in buf.iter_mut().enumerate() {
-                        *v = sample(x, y);
-                    }
-                }),
-            );
-        }
-        let m = rotation(theta_deg, w, h);
-        Mtb::build(
-            w,
-            h,
-            med,
-            &Filled(|y: usize, buf: &mut [f32]| rotate_row(&m, w, h, y, buf, sample)),
-        )
+        Mtb::build(w, h, med, &Filled(rotated_rows(w, h, theta_deg, sample)))
     }
 
     /// The bitmaps of the rotation by `theta_deg` of the `w` x `h` plane `sample` (as
@@ -402,15 +367,9 @@ impl Mtb {
         q: f64,
         sample: &(impl Fn(usize, usize) -> f32 + Sync),
     ) -> Mtb {
-        let hist = if theta_deg == 0.0 {
-            Histogram::of_fn(w, h, sample)
-        } else {
-            let m = rotation(theta_deg, w, h);
-            Histogram::of_rows(w, h, &|y: usize, row: &mut [f32]| {
-                rotate_row(&m, w, h, y, row, sample)
-            })
-        };
-        Mtb::rotated(w, h, theta_deg, hist.quantile(q), sample)
+        let rows = rotated_rows(w, h, theta_deg, sample);
+        let med = Histogram::of_rows(w, h, &rows).quantile(q);
+        Mtb::build(w, h, med, &Filled(rows))
     }
 
     /// Bitmaps of the `w` x `h` plane of `rows`, thresholded at `med`; rows in parallel.
@@ -633,17 +592,15 @@ mod tests {
         }
     }
 
-    /// Histogram quantiles: a plane's, from values one by one, and from rows agree; NaN
+    /// Histogram quantiles: a plane's and from rows agree; NaN
     /// is not counted; an empty histogram answers 127.5.
     #[test]
     fn histogram_quantiles_agree() {
         let p = Plane::from_fn(301, 7, |x, y| ((x * 7 + y * 13) % 256) as f32);
         let a = Histogram::of(p.data());
-        let b = Histogram::of_fn(301, 7, &|x: usize, y: usize| p.get(x, y));
         let c = Histogram::of_rows(301, 7, &|y: usize, row: &mut [f32]| {
             row.copy_from_slice(p.row(y))
         });
-        assert_eq!(a, b);
         assert_eq!(a, c);
         for q in [0.0, 0.1, 0.5, 0.77, 1.0] {
             // the sorted values' ceil(q n)-th, at the centre of its quarter-code bin
