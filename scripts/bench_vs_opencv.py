@@ -3,6 +3,9 @@
 
   python3 scripts/bench_vs_opencv.py [--runs 5] [--bin target/release/sharphdr] [--extra "--no-deblur"]
 
+`--bin` may be given more than once (two builds compared in the same run: each run times
+OpenCV, then every binary in turn, so all see the same load).
+
 Builds ../shared/eval's `big` case (five 2000x1500 JPEGs) under target/evalout/big if missing.
 OpenCV is timed as ../shared/eval/peers.py does (AlignMTB + CalibrateDebevec + MergeDebevec,
 frames already decoded); sharphdr is timed end to end as a process (decode, align, response,
@@ -26,10 +29,11 @@ sys.path.insert(0, EVAL)
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=5)
-    ap.add_argument("--bin", default=os.path.join(ROOT, "target", "release", "sharphdr"))
+    ap.add_argument("--bin", action="append", default=None)
     ap.add_argument("--extra", default="")
     ap.add_argument("--case", default=None)
     a = ap.parse_args()
+    bins = a.bin or [os.path.join(ROOT, "target", "release", "sharphdr")]
     import peers  # noqa: E402
 
     big = os.path.join(ROOT, "target", "evalout", "big")
@@ -41,32 +45,37 @@ def main():
     w, h = truth["size"]
     decoded_f32 = len(files) * w * h * 3 * 4
     out = tempfile.mkdtemp(prefix="shbench-")
-    ocv, ours, rss, stages = [], [], [], []
+    ocv = []
+    ours, rss, stages = ([[] for _ in bins] for _ in range(3))
     for r in range(a.runs):
         _, dt = peers.opencv(case)
         ocv.append(dt)
-        rep = os.path.join(out, "report.json")
-        cmd = ["/usr/bin/time", "-f", "%M", a.bin, "merge", *files, "-o", os.path.join(out, "out.exr"),
-               "--report", rep] + a.extra.split()
-        t0 = time.perf_counter()
-        p = subprocess.run(cmd, capture_output=True, text=True)
-        ours.append(time.perf_counter() - t0)
-        if p.returncode != 0:
-            sys.exit(f"sharphdr failed: {p.stderr}")
-        rss.append(int(p.stderr.strip().splitlines()[-1]) * 1024)
-        stages.append(json.load(open(rep))["milliseconds"])
-    mo, ms = statistics.median(ocv), statistics.median(ours)
+        for b, exe in enumerate(bins):
+            rep = os.path.join(out, "report.json")
+            cmd = ["/usr/bin/time", "-f", "%M", exe, "merge", *files, "-o", os.path.join(out, "out.exr"),
+                   "--report", rep] + a.extra.split()
+            t0 = time.perf_counter()
+            p = subprocess.run(cmd, capture_output=True, text=True)
+            ours[b].append(time.perf_counter() - t0)
+            if p.returncode != 0:
+                sys.exit(f"sharphdr failed: {p.stderr}")
+            rss[b].append(int(p.stderr.strip().splitlines()[-1]) * 1024)
+            stages[b].append(json.load(open(rep))["milliseconds"])
+    mo = statistics.median(ocv)
     print(f"case: {os.path.basename(case)} ({len(files)} x {w}x{h} JPEG), {a.runs} alternating runs")
     print(f"opencv align+calibrate+merge (decoded frames): median {mo:.3f} s  {['%.3f' % x for x in ocv]}")
-    print(f"sharphdr merge {a.extra} end to end: median {ms:.3f} s  {['%.3f' % x for x in ours]}")
-    print(f"ratio sharphdr / opencv: {ms / mo:.2f}")
-    keys = list(stages[0].keys())
-    med = {k: statistics.median(s.get(k, 0.0) for s in stages) for k in keys}
-    print("sharphdr per stage (median ms): " + ", ".join(f"{k} {v:.0f}" for k, v in med.items()))
-    pk = max(rss)
-    print(f"peak RSS {pk / 2**20:.0f} MiB = {pk / decoded_f32:.2f} x the decoded frames in f32 "
-          f"({decoded_f32 / 2**20:.0f} MiB)")
-
+    for b, exe in enumerate(bins):
+        ms = statistics.median(ours[b])
+        if len(bins) > 1:
+            print(f"--- {exe}")
+        print(f"sharphdr merge {a.extra} end to end: median {ms:.3f} s  {['%.3f' % x for x in ours[b]]}")
+        print(f"ratio sharphdr / opencv: {ms / mo:.2f}")
+        keys = list(stages[b][0].keys())
+        med = {k: statistics.median(s.get(k, 0.0) for s in stages[b]) for k in keys}
+        print("sharphdr per stage (median ms): " + ", ".join(f"{k} {v:.0f}" for k, v in med.items()))
+        pk = max(rss[b])
+        print(f"peak RSS {pk / 2**20:.0f} MiB = {pk / decoded_f32:.2f} x the decoded frames in f32 "
+              f"({decoded_f32 / 2**20:.0f} MiB)")
 
 if __name__ == "__main__":
     main()

@@ -250,22 +250,38 @@ pub struct Reference {
     hists: Vec<std::sync::OnceLock<mtb::Histogram>>,
 }
 
-/// One level of a moving frame for the bitmap search: its size and its cleaned value at an
-/// integer pixel.
+/// One level of a moving frame for the bitmap search: its size and its cleaned values along
+/// a row, `span(y, x0, out)` writing the values at `(x0 + i, y)` into `out[i]`.
 struct MovingLevel<S> {
     w: usize,
     h: usize,
-    sample: S,
+    span: S,
 }
 
 /// A level of a cleaned pyramid as a [`MovingLevel`].
-fn plane_level(p: &Plane<f32>) -> MovingLevel<impl Fn(usize, usize) -> f32 + Sync + '_> {
-    let w = p.width();
-    let data = p.data();
+fn plane_level(p: &Plane<f32>) -> MovingLevel<impl Fn(usize, usize, &mut [f32]) + Sync + '_> {
     MovingLevel {
-        w,
+        w: p.width(),
         h: p.height(),
-        sample: move |x: usize, y: usize| data[y * w + x],
+        span: mtb::plane_span(p),
+    }
+}
+
+/// Channel `g` of interleaved samples (`nc` per pixel) of a `w`-wide frame as the span
+/// closure of a [`MovingLevel`], each sample mapped by `f`.
+fn code_span<'a, T: Copy + Sync>(
+    d: &'a [T],
+    w: usize,
+    nc: usize,
+    g: usize,
+    f: impl Fn(T) -> f32 + Sync + 'a,
+) -> impl Fn(usize, usize, &mut [f32]) + Sync + 'a {
+    move |y: usize, x0: usize, out: &mut [f32]| {
+        let start = (y * w + x0) * nc;
+        let px = d[start..start + out.len() * nc].chunks_exact(nc);
+        for (o, c) in out.iter_mut().zip(px) {
+            *o = f(c[g]);
+        }
     }
 }
 
@@ -349,7 +365,7 @@ impl Reference {
         self.estimate_from(mov_pyr, clip_fractions(moving), &move || MovingLevel {
             w,
             h,
-            sample: move |x: usize, y: usize| clean(data[y * w + x]),
+            span: code_span(data, w, 1, 0, clean),
         })
     }
 
@@ -373,12 +389,12 @@ impl Reference {
             CodeData::U8(d) => self.estimate_from(v, clip, &move || MovingLevel {
                 w,
                 h,
-                sample: move |x: usize, y: usize| d[(y * w + x) * nc + g] as f32,
+                span: code_span(d, w, nc, g, |c| c as f32),
             }),
             CodeData::U16(d) => self.estimate_from(v, clip, &move || MovingLevel {
                 w,
                 h,
-                sample: move |x: usize, y: usize| d[(y * w + x) * nc + g] as f32 / 257.0,
+                span: code_span(d, w, nc, g, |c| c as f32 / 257.0),
             }),
         }
     }
@@ -435,7 +451,7 @@ impl Reference {
     /// The search and refinement from the moving frame's pyramid (as [`clean_pyramid`]; level
     /// 0 may be empty), clipping fractions and (called only where the refinement is not
     /// trusted) its full-resolution level.
-    fn estimate_from<S: Fn(usize, usize) -> f32 + Sync>(
+    fn estimate_from<S: Fn(usize, usize, &mut [f32]) + Sync>(
         &self,
         mov_pyr: Vec<Plane<f32>>,
         cm: (f64, f64),
@@ -499,7 +515,7 @@ impl Reference {
     /// the unrotated level, was tried: a little faster, the same estimates on the dev and big
     /// brackets but for two, one of them on the shipped sample 0.14 degree farther from the
     /// truth.)
-    fn bitmap_level<S: Fn(usize, usize) -> f32 + Sync>(
+    fn bitmap_level<S: Fn(usize, usize, &mut [f32]) + Sync>(
         &self,
         l: usize,
         mov: &MovingLevel<S>,
@@ -544,7 +560,7 @@ impl Reference {
         let results: Vec<(f64, f64, f64, f64)> = angles
             .par_iter()
             .map(|&th| {
-                let mm = mtb::Mtb::rotated_quantile(mov.w, mov.h, th, quantile, &mov.sample);
+                let mm = mtb::Mtb::rotated_quantile(mov.w, mov.h, th, quantile, &mov.span);
                 let (s, c) = th.to_radians().sin_cos();
                 // s' = A^T d
                 let bx = (c * centre_d.0 - s * centre_d.1).round() as i64;

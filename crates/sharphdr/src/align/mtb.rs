@@ -46,8 +46,8 @@ pub fn downsample_with(p: &Plane<f32>, f: impl Fn(f32) -> f32 + Sync) -> Plane<f
 pub fn rotate_nearest(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
     use rayon::prelude::*;
     let (w, h) = (p.width(), p.height());
-    let sample = |x: usize, y: usize| p.data()[y * w + x];
-    let rows = rotated_rows(w, h, theta_deg, &sample);
+    let span = plane_span(p);
+    let rows = rotated_rows(w, h, theta_deg, &span);
     let mut out = Plane::<f32>::new(w, h);
     out.data_mut()
         .par_chunks_mut(w.max(1))
@@ -56,24 +56,27 @@ pub fn rotate_nearest(p: &Plane<f32>, theta_deg: f64) -> Plane<f32> {
     out
 }
 
+/// A plane as the `span(y, x0, out)` closure of [`rotated_rows`]: `out[i]` is its value at
+/// `(x0 + i, y)`.
+pub fn plane_span(p: &Plane<f32>) -> impl Fn(usize, usize, &mut [f32]) + Sync + '_ {
+    move |y: usize, x0: usize, out: &mut [f32]| out.copy_from_slice(&p.row(y)[x0..x0 + out.len()])
+}
+
 /// The rows `(y, row)` of the nearest-neighbour rotation by `theta_deg` about the centre of
-/// the `w` x `h` plane `sample`: [`rotate_row`], or, at angle 0 (where the matrix is the
+/// the `w` x `h` plane whose row spans `span(y, x0, out)` writes (`out[i]` the value at
+/// `(x0 + i, y)`, inside the plane): [`rotate_row`], or, at angle 0 (where the matrix is the
 /// identity exactly: sin 0 = 0, cos 0 = 1, no offset, and every pixel samples itself), the
 /// plane's own rows.
 fn rotated_rows<'a>(
     w: usize,
     h: usize,
     theta_deg: f64,
-    sample: &'a (impl Fn(usize, usize) -> f32 + Sync),
+    span: &'a (impl Fn(usize, usize, &mut [f32]) + Sync),
 ) -> impl Fn(usize, &mut [f32]) + Sync + 'a {
     let m = (theta_deg != 0.0).then(|| rotation(theta_deg, w, h));
     move |y: usize, row: &mut [f32]| match &m {
-        Some(m) => rotate_row(m, w, h, y, row, sample),
-        None => {
-            for (x, v) in row.iter_mut().enumerate() {
-                *v = sample(x, y);
-            }
-        }
+        Some(m) => rotate_row(m, w, h, y, row, span),
+        None => span(y, 0, &mut row[..w]),
     }
 }
 
@@ -97,14 +100,59 @@ fn rotation(theta_deg: f64, w: usize, h: usize) -> [f64; 6] {
 /// Fractional bits of [`rotate_row`]'s fixed-point positions.
 const FRACTION_BITS: u32 = 24;
 
+/// A row's fixed-point positions: `floor((b + x s) / 2^FRACTION_BITS)` at pixel `x`.
+#[derive(Clone, Copy)]
+struct Ramp {
+    b: i64,
+    s: i64,
+}
+
+impl Ramp {
+    #[inline]
+    fn at(self, x: i64) -> i64 {
+        (self.b + x * self.s) >> FRACTION_BITS
+    }
+
+    /// The first pixel after `x` (at most `end`) where [`Ramp::at`] differs from its value
+    /// at `x`: the quotient's estimate, then moved until exact (the ramp is monotonic).
+    #[inline]
+    fn next_change(self, x: i64, end: i64) -> i64 {
+        if self.s == 0 || x + 1 >= end {
+            return end;
+        }
+        let f = self.at(x);
+        let one = 1i64 << FRACTION_BITS;
+        let mut n = if self.s > 0 {
+            // first x' with b + x' s >= (f + 1) 2^k
+            let num = (f + 1) * one - self.b;
+            num.div_euclid(self.s) + (num.rem_euclid(self.s) != 0) as i64
+        } else {
+            // first x' with b + x' s < f 2^k
+            (self.b - f * one).div_euclid(-self.s) + 1
+        };
+        n = n.clamp(x + 1, end);
+        while n > x + 1 && self.at(n - 1) != f {
+            n -= 1;
+        }
+        while n < end && self.at(n) == f {
+            n += 1;
+        }
+        n
+    }
+}
+
 /// Row `y` of the nearest-neighbour rotation by the matrix `m` of a `w` x `h` plane whose
-/// value at an integer pixel is `sample(x, y)`, NaN outside. The source position of pixel
-/// `x`, plus one half, is `base + x step` in fixed point with [`FRACTION_BITS`] fractional
-/// bits (base and step rounded once per row from the `f64` matrix; exact integer products
-/// after that, so no error accumulates along the row: at most `x 2^-25` px, 6e-5 px at x =
-/// 2000), and its integer part is the nearest pixel. Sides below 2^31 keep every product
-/// within `i64`. Integer arithmetic instead of a float-to-integer conversion per pixel:
-/// the full-resolution rotation of the bitmap search's fallback costs about half.
+/// row spans `span(y, x0, out)` writes, NaN outside. The source position of pixel `x`, plus
+/// one half, is `base + x step` in fixed point with [`FRACTION_BITS`] fractional bits (base
+/// and step rounded once per row from the `f64` matrix; exact integer products after that,
+/// so no error accumulates along the row: at most `x 2^-25` px, 6e-5 px at x = 2000), and
+/// its integer part is the nearest pixel. Sides below 2^31 keep every product within `i64`.
+///
+/// The output row is cut where the source row or the source column's offset from `x`
+/// changes (every few hundred pixels at a small angle, both integer parts being exact
+/// functions of `x`): between cuts the source is one contiguous span of one row, copied by
+/// `span`, so the per-pixel work is a copy. The same pixels as computing each position
+/// (tested against [`rotate_row_per_pixel`]).
 #[inline(always)]
 fn rotate_row(
     m: &[f64; 6],
@@ -112,13 +160,58 @@ fn rotate_row(
     h: usize,
     y: usize,
     out: &mut [f32],
-    sample: &impl Fn(usize, usize) -> f32,
+    span: &impl Fn(usize, usize, &mut [f32]),
 ) {
+    let (bx, by, sx, sy) = fixed_point_row(m, y);
+    let one = 1i64 << FRACTION_BITS;
+    // iy(x) = floor((by + x sy) / 2^k); ix(x) - x = floor((bx + x (sx - 2^k)) / 2^k)
+    let row = Ramp { b: by, s: sy };
+    let offset = Ramp { b: bx, s: sx - one };
+    let (wi, hi) = (w as i64, h as i64);
+    let n = out.len() as i64;
+    let mut x = 0i64;
+    while x < n {
+        let end = row.next_change(x, n).min(offset.next_change(x, n));
+        let (iy, d) = (row.at(x), offset.at(x));
+        // [x, end) has one source row iy and offset d; inside where 0 <= x' + d < w
+        let (lo, up) = if (0..hi).contains(&iy) {
+            let lo = x.max(-d).min(end);
+            (lo, end.min(wi - d).max(lo))
+        } else {
+            (end, end)
+        };
+        let (xs, lo, up, end_u) = (x as usize, lo as usize, up as usize, end as usize);
+        out[xs..lo].fill(f32::NAN);
+        if up > lo {
+            span(iy as usize, lo.wrapping_add(d as usize), &mut out[lo..up]);
+        }
+        out[up..end_u].fill(f32::NAN);
+        x = end;
+    }
+}
+
+/// Row `y`'s fixed-point base positions plus one half and steps `(bx, by, sx, sy)`.
+#[inline]
+fn fixed_point_row(m: &[f64; 6], y: usize) -> (i64, i64, i64, i64) {
     let one = (1u64 << FRACTION_BITS) as f64;
     let yf = y as f64;
     let bx = ((m[1] * yf + m[2] + 0.5) * one).floor() as i64;
     let by = ((m[4] * yf + m[5] + 0.5) * one).floor() as i64;
     let (sx, sy) = ((m[0] * one).round() as i64, (m[3] * one).round() as i64);
+    (bx, by, sx, sy)
+}
+
+/// [`rotate_row`] pixel by pixel (its definition; the test's oracle).
+#[cfg(test)]
+fn rotate_row_per_pixel(
+    m: &[f64; 6],
+    w: usize,
+    h: usize,
+    y: usize,
+    out: &mut [f32],
+    sample: &impl Fn(usize, usize) -> f32,
+) {
+    let (bx, by, sx, sy) = fixed_point_row(m, y);
     let (wu, hu) = (w as u64, h as u64);
     for (x, v) in out.iter_mut().enumerate() {
         let (qx, qy) = (bx + x as i64 * sx, by + x as i64 * sy);
@@ -172,6 +265,38 @@ fn add_counts(mut a: Vec<u64>, b: Vec<u64>) -> Vec<u64> {
     a
 }
 
+/// Four interleaved partial histograms (no store-to-load chain where neighbouring values
+/// share a bin, as they do in flat or black regions; for the rows of a rotation it measured
+/// only a few per cent faster than one histogram), non-finite values counted in a bin of
+/// their own (1024), no branches.
+struct SubCounts(Vec<[u32; 1025]>);
+
+impl SubCounts {
+    fn new() -> Self {
+        SubCounts(vec![[0u32; 1025]; 4])
+    }
+
+    #[inline]
+    fn add(&mut self, values: &[f32]) {
+        let mut quads = values.chunks_exact(4);
+        for q in &mut quads {
+            for (h, &v) in self.0.iter_mut().zip(q) {
+                h[bin(v)] += 1;
+            }
+        }
+        for &v in quads.remainder() {
+            self.0[0][bin(v)] += 1;
+        }
+    }
+
+    /// The summed counts of the finite values' bins.
+    fn total(&self) -> Vec<u64> {
+        (0..1024)
+            .map(|b| self.0.iter().map(|h| h[b] as u64).sum())
+            .collect()
+    }
+}
+
 impl Histogram {
     /// The histogram of `data` (chunks in parallel; exact counts, so the same whatever the
     /// thread count).
@@ -180,21 +305,9 @@ impl Histogram {
         let bins = data
             .par_chunks(1 << 18)
             .map(|c| {
-                // four interleaved histograms (no store-to-load chain on a repeated bin),
-                // non-finite values counted in a bin of their own (1024), no branches
-                let mut sub = vec![[0u32; 1025]; 4];
-                let mut quads = c.chunks_exact(4);
-                for q in &mut quads {
-                    for (h, &v) in sub.iter_mut().zip(q) {
-                        h[bin(v)] += 1;
-                    }
-                }
-                for &v in quads.remainder() {
-                    sub[0][bin(v)] += 1;
-                }
-                (0..1024)
-                    .map(|b| sub.iter().map(|h| h[b] as u64).sum())
-                    .collect::<Vec<u64>>()
+                let mut sub = SubCounts::new();
+                sub.add(c);
+                sub.total()
             })
             .reduce(|| vec![0u64; 1024], add_counts);
         Histogram { bins }
@@ -204,22 +317,18 @@ impl Histogram {
     /// in parallel).
     pub fn of_rows(w: usize, h: usize, fill: &(impl Fn(usize, &mut [f32]) + Sync)) -> Histogram {
         use rayon::prelude::*;
+        // (u32 counts: at most 2^32 - 1 values per fold, far above any frame)
         let bins = (0..h)
             .into_par_iter()
             .fold(
-                || (vec![0u64; 1025], vec![0.0f32; w]),
+                || (SubCounts::new(), vec![0.0f32; w]),
                 |(mut acc, mut row), y| {
                     fill(y, &mut row);
-                    for &v in &row {
-                        acc[bin(v)] += 1;
-                    }
+                    acc.add(&row);
                     (acc, row)
                 },
             )
-            .map(|(mut v, _)| {
-                v.truncate(1024);
-                v
-            })
+            .map(|(acc, _)| acc.total())
             .reduce(|| vec![0u64; 1024], add_counts);
         Histogram { bins }
     }
@@ -342,21 +451,22 @@ impl Mtb {
         Mtb::build(p.width(), p.height(), med, p)
     }
 
-    /// The bitmaps of `rotate_nearest` of the `w` x `h` plane `sample` (values at integer
-    /// pixels), thresholded at `med`, without the rotated plane: the same bits as
-    /// `Mtb::with_threshold(&rotate_nearest(p, theta_deg), med)` where `sample(x, y)` is
-    /// `p.get(x, y)` (the same sample positions, computed the same way).
+    /// The bitmaps of `rotate_nearest` of the `w` x `h` plane whose row spans `span(y, x0,
+    /// out)` writes (`out[i]` its value at `(x0 + i, y)`), thresholded at `med`, without the
+    /// rotated plane: the same bits as `Mtb::with_threshold(&rotate_nearest(p, theta_deg),
+    /// med)` where `span` is [`plane_span`]`(p)` (the same sample positions, computed the
+    /// same way).
     pub fn rotated(
         w: usize,
         h: usize,
         theta_deg: f64,
         med: f32,
-        sample: &(impl Fn(usize, usize) -> f32 + Sync),
+        span: &(impl Fn(usize, usize, &mut [f32]) + Sync),
     ) -> Mtb {
-        Mtb::build(w, h, med, &Filled(rotated_rows(w, h, theta_deg, sample)))
+        Mtb::build(w, h, med, &Filled(rotated_rows(w, h, theta_deg, span)))
     }
 
-    /// The bitmaps of the rotation by `theta_deg` of the `w` x `h` plane `sample` (as
+    /// The bitmaps of the rotation by `theta_deg` of the `w` x `h` plane of `span` (as
     /// [`Mtb::rotated`]) thresholded at the rotation's own `q`-quantile (of its values inside
     /// the frame): the same bits as `Mtb::with_quantile(&rotate_nearest(p, theta_deg), q)`,
     /// without the rotated plane (its rows are made twice, for the histogram, then the bits).
@@ -365,9 +475,9 @@ impl Mtb {
         h: usize,
         theta_deg: f64,
         q: f64,
-        sample: &(impl Fn(usize, usize) -> f32 + Sync),
+        span: &(impl Fn(usize, usize, &mut [f32]) + Sync),
     ) -> Mtb {
-        let rows = rotated_rows(w, h, theta_deg, sample);
+        let rows = rotated_rows(w, h, theta_deg, span);
         let med = Histogram::of_rows(w, h, &rows).quantile(q);
         Mtb::build(w, h, med, &Filled(rows))
     }
@@ -562,11 +672,11 @@ mod tests {
         p.set(100, 50, f32::INFINITY);
         for &th in &[0.0, 0.3, -1.7, 3.5] {
             let med = 120.0;
-            let a = Mtb::rotated(203, 97, th, med, &|x: usize, y: usize| p.get(x, y));
+            let a = Mtb::rotated(203, 97, th, med, &plane_span(&p));
             let rot = rotate_nearest(&p, th);
             assert_eq!(a, Mtb::with_threshold(&rot, med), "{th}");
             for q in [0.3, 0.5, 0.8] {
-                let b = Mtb::rotated_quantile(203, 97, th, q, &|x: usize, y: usize| p.get(x, y));
+                let b = Mtb::rotated_quantile(203, 97, th, q, &plane_span(&p));
                 assert_eq!(b, Mtb::with_quantile(&rot, q), "{th} {q}");
             }
             // bit by bit
@@ -588,6 +698,36 @@ mod tests {
                 let last = y * a.wpr + a.wpr - 1;
                 assert_eq!(a.thr[last] >> (203 % 64), 0);
                 assert_eq!(a.valid[last] >> (203 % 64), 0);
+            }
+        }
+    }
+
+    /// The row rotation by spans picks the same source pixel as computing each position, at
+    /// small and large angles of both signs, on planes wider and taller than square, down to
+    /// a 1-pixel side.
+    #[test]
+    fn span_rotation_matches_per_pixel_rotation() {
+        for &(w, h) in &[
+            (203usize, 97usize),
+            (64, 300),
+            (2000, 1500),
+            (1, 17),
+            (17, 1),
+        ] {
+            let p = Plane::from_fn(w, h, |x, y| (x * 31 + y * 7919) as f32);
+            let span = plane_span(&p);
+            let mut a = vec![0.0f32; w];
+            let mut b = vec![0.0f32; w];
+            for &th in &[
+                1e-4, -1e-4, 0.05, -0.27, 0.9, -3.5, 10.0, -10.0, 45.0, -80.0, 170.0,
+            ] {
+                let m = rotation(th, w, h);
+                for y in (0..h).step_by((h / 40).max(1)).chain([h - 1]) {
+                    rotate_row(&m, w, h, y, &mut a, &span);
+                    rotate_row_per_pixel(&m, w, h, y, &mut b, &|x, y| p.get(x, y));
+                    let same = a.iter().zip(&b).all(|(u, v)| u.to_bits() == v.to_bits());
+                    assert!(same, "{w}x{h} theta {th} row {y}");
+                }
             }
         }
     }
