@@ -299,19 +299,43 @@ impl Codes {
 
     /// Writes row `y` of channel `c` as `f32` code values into `out` (length `width`).
     pub fn row_into(&self, c: usize, y: usize, out: &mut [f32]) {
+        self.span_into(c, y, 0, &mut out[..self.width]);
+    }
+
+    /// Writes the code values of channel `c` at pixels `(x0 + i, y)` into `out[i]` (the span
+    /// must lie inside the row). The samples are read a pixel's worth at a time, so that
+    /// the loop vectorises for one, three and four channels.
+    pub fn span_into(&self, c: usize, y: usize, x0: usize, out: &mut [f32]) {
+        fn gather<T: Copy, const NC: usize>(
+            src: &[T],
+            c: usize,
+            out: &mut [f32],
+            f: impl Fn(T) -> f32,
+        ) {
+            let src = &src[..out.len() * NC];
+            for (o, px) in out.iter_mut().zip(src.chunks_exact(NC)) {
+                *o = f(px[c]);
+            }
+        }
+        fn any<T: Copy>(src: &[T], nc: usize, c: usize, out: &mut [f32], f: impl Fn(T) -> f32) {
+            match nc {
+                1 => gather::<T, 1>(src, c, out, f),
+                3 => gather::<T, 3>(src, c, out, f),
+                4 => gather::<T, 4>(src, c, out, f),
+                _ => {
+                    let src = &src[..out.len() * nc];
+                    for (o, px) in out.iter_mut().zip(src.chunks_exact(nc)) {
+                        *o = f(px[c]);
+                    }
+                }
+            }
+        }
         let (w, nc) = (self.width, self.n_channels);
-        let base = y * w * nc + c;
+        assert!(c < nc && x0 + out.len() <= w, "span outside the frame");
+        let start = (y * w + x0) * nc;
         match &self.data {
-            CodeData::U8(v) => {
-                for (x, o) in out[..w].iter_mut().enumerate() {
-                    *o = v[base + x * nc] as f32;
-                }
-            }
-            CodeData::U16(v) => {
-                for (x, o) in out[..w].iter_mut().enumerate() {
-                    *o = v[base + x * nc] as f32 / 257.0;
-                }
-            }
+            CodeData::U8(v) => any(&v[start..], nc, c, out, |z| z as f32),
+            CodeData::U16(v) => any(&v[start..], nc, c, out, |z| z as f32 / 257.0),
         }
     }
 

@@ -7,7 +7,7 @@ pub mod refine;
 pub mod rigid;
 
 use crate::error::{Error, Result};
-use crate::image::{CodeData, Codes, Image, Plane};
+use crate::image::{Codes, Image, Plane};
 use rayon::prelude::*;
 
 pub use rigid::warp;
@@ -267,24 +267,6 @@ fn plane_level(p: &Plane<f32>) -> MovingLevel<impl Fn(usize, usize, &mut [f32]) 
     }
 }
 
-/// Channel `g` of interleaved samples (`nc` per pixel) of a `w`-wide frame as the span
-/// closure of a [`MovingLevel`], each sample mapped by `f`.
-fn code_span<'a, T: Copy + Sync>(
-    d: &'a [T],
-    w: usize,
-    nc: usize,
-    g: usize,
-    f: impl Fn(T) -> f32 + Sync + 'a,
-) -> impl Fn(usize, usize, &mut [f32]) + Sync + 'a {
-    move |y: usize, x0: usize, out: &mut [f32]| {
-        let start = (y * w + x0) * nc;
-        let px = d[start..start + out.len() * nc].chunks_exact(nc);
-        for (o, c) in out.iter_mut().zip(px) {
-            *o = f(c[g]);
-        }
-    }
-}
-
 impl Reference {
     /// Prepares `reference` (grey codes in `[0, 255]`); errors as [`estimate`].
     pub fn new(reference: &Plane<f32>, params: &AlignParams) -> Result<Reference> {
@@ -361,11 +343,14 @@ impl Reference {
         self.check_size(moving.width(), moving.height())?;
         let mov_pyr = clean_pyramid(moving, self.levels, self.mtb_end == 0);
         let (w, h) = self.size;
-        let data = moving.data();
         self.estimate_from(mov_pyr, clip_fractions(moving), &move || MovingLevel {
             w,
             h,
-            span: code_span(data, w, 1, 0, clean),
+            span: move |y: usize, x0: usize, out: &mut [f32]| {
+                for (o, &v) in out.iter_mut().zip(&moving.row(y)[x0..]) {
+                    *o = clean(v);
+                }
+            },
         })
     }
 
@@ -382,21 +367,13 @@ impl Reference {
         let (l1, clip) = half_level_of_codes(moving);
         let v = extend_pyramid(vec![Plane::new(0, 0), l1], self.levels);
         let (w, h) = self.size;
-        let (g, nc) = (moving.guide_index(), moving.n_channels());
-        // the full-resolution level samples the codes (no clean needed: codes are in
-        // [0, 255])
-        match moving.data() {
-            CodeData::U8(d) => self.estimate_from(v, clip, &move || MovingLevel {
-                w,
-                h,
-                span: code_span(d, w, nc, g, |c| c as f32),
-            }),
-            CodeData::U16(d) => self.estimate_from(v, clip, &move || MovingLevel {
-                w,
-                h,
-                span: code_span(d, w, nc, g, |c| c as f32 / 257.0),
-            }),
-        }
+        let g = moving.guide_index();
+        // the full-resolution level reads the codes (no clean needed: codes are in [0, 255])
+        self.estimate_from(v, clip, &move || MovingLevel {
+            w,
+            h,
+            span: move |y: usize, x0: usize, out: &mut [f32]| moving.span_into(g, y, x0, out),
+        })
     }
 
     fn check_size(&self, mw: usize, mh: usize) -> Result<()> {

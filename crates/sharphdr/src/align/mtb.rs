@@ -241,9 +241,20 @@ pub fn percentile(p: &Plane<f32>, q: f64) -> f32 {
 /// bin 1024 (not counted).
 #[inline]
 fn bin(v: f32) -> usize {
-    if v.is_finite() {
-        // as `((v.max(0.0) * 4.0) as usize).min(1023)` (equal for every finite v)
-        (v.max(0.0) * 4.0).min(1023.0) as u32 as usize
+    // as `((v.max(0.0) * 4.0) as usize).min(1023)` for every finite v, in operations a loop
+    // of it vectorises (a float-to-integer `as` does not, on the x86-64 baseline): the
+    // clamped value is rounded to an integer by adding and removing 2^23 (exact in [0, 1023]),
+    // stepped down where that rounded up (floor), and read off the bits of floor + 2^23
+    const MAGIC: f32 = 8_388_608.0;
+    let c = v * 4.0;
+    let c = if c > 0.0 { c } else { 0.0 };
+    let c = if c < 1023.0 { c } else { 1023.0 };
+    let r = (c + MAGIC) - MAGIC;
+    let f = if r > c { r - 1.0 } else { r };
+    let i = ((f + MAGIC).to_bits() - MAGIC.to_bits()) as usize;
+    let finite = (v.to_bits() & 0x7fff_ffff) < 0x7f80_0000;
+    if finite {
+        i
     } else {
         1024
     }
@@ -278,14 +289,21 @@ impl SubCounts {
 
     #[inline]
     fn add(&mut self, values: &[f32]) {
-        let mut quads = values.chunks_exact(4);
-        for q in &mut quads {
-            for (h, &v) in self.0.iter_mut().zip(q) {
-                h[bin(v)] += 1;
+        // the bins of 64 values first (a loop the compiler vectorises), then the counts
+        let mut idx = [0u32; 64];
+        for c in values.chunks(64) {
+            for (i, &v) in idx.iter_mut().zip(c) {
+                *i = bin(v) as u32;
             }
-        }
-        for &v in quads.remainder() {
-            self.0[0][bin(v)] += 1;
+            let mut quads = idx[..c.len()].chunks_exact(4);
+            for q in &mut quads {
+                for (h, &b) in self.0.iter_mut().zip(q) {
+                    h[b as usize] += 1;
+                }
+            }
+            for &b in quads.remainder() {
+                self.0[0][b as usize] += 1;
+            }
         }
     }
 
@@ -729,6 +747,51 @@ mod tests {
                     assert!(same, "{w}x{h} theta {th} row {y}");
                 }
             }
+        }
+    }
+
+    /// The vectorisable bin is the plain formula's, at bin edges, clipped ends, non-finite
+    /// and tiny values.
+    #[test]
+    fn bin_matches_its_definition() {
+        let plain = |v: f32| {
+            if v.is_finite() {
+                ((v.max(0.0) * 4.0) as usize).min(1023)
+            } else {
+                1024
+            }
+        };
+        let mut vals = vec![
+            0.0,
+            -0.0,
+            -1.0,
+            1e-45,
+            -1e-45,
+            255.75,
+            255.9999,
+            256.0,
+            1e30,
+            -1e30,
+            f32::MAX,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+        ];
+        for k in 0..=1030 {
+            let e = k as f32 / 4.0;
+            vals.extend([
+                e,
+                f32::from_bits(e.to_bits().saturating_sub(1)),
+                f32::from_bits(e.to_bits() + 1),
+            ]);
+        }
+        let mut s = 99u32;
+        for _ in 0..100_000 {
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            vals.push((s >> 8) as f32 / (1u32 << 24) as f32 * 270.0 - 5.0);
+        }
+        for v in vals {
+            assert_eq!(bin(v), plain(v), "{v:e}");
         }
     }
 
