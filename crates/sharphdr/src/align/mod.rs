@@ -647,6 +647,7 @@ fn refine_sigma(l: usize, refine_end: usize) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::image::CodeData;
 
     /// A dim, hard-edged pair (codes 0 or 255 but for thin edges: too few mid-tones for the
     /// Gauss-Newton refinement) is aligned by the bitmaps at full resolution: an odd shift,
