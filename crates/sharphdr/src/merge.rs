@@ -530,6 +530,7 @@ impl Tables {
         for (z, e) in hi_packed.iter_mut().enumerate() {
             *e = pair(&hi, z);
         }
+
         Ok(Tables {
             xs,
             wl,
@@ -936,6 +937,56 @@ mod tests {
     /// pipeline picks either path by frame size; results must not depend on it), for 8-bit
     /// RGB and 16-bit grey, with shifts, rotations and the identity; and it does not depend on
     /// the thread count.
+    /// The fused 8-bit kernel at the small angles of hand-held brackets (most blocks of
+    /// eight pixels on one source row pair, some straddling a row change), on a row width
+    /// that leaves a partial last block, with frames below the high taper throughout and
+    /// frames over the whole code range: the same bits as merging the warped frames.
+    #[test]
+    fn fused_merge_matches_at_small_angles() {
+        let ts = [
+            Transform {
+                dx: 1.3,
+                dy: -0.6,
+                theta_deg: 0.05,
+            },
+            Transform {
+                dx: -2.0,
+                dy: 1.0,
+                theta_deg: -0.3,
+            },
+            Transform::default(),
+            Transform {
+                dx: 0.5,
+                dy: 2.25,
+                theta_deg: 1.1,
+            },
+        ];
+        let exposures = [0.25, 1.0, 4.0, 16.0];
+        // two frames below the high taper throughout (the kernel skips its lookup there),
+        // two over the whole code range
+        let codes: Vec<Codes> = (0..4)
+            .map(|i| {
+                let c = random_codes(203, 29, 3, 8, 70 + i as u64);
+                match (c.data(), i % 2) {
+                    (CodeData::U8(v), 0) => Codes::new(
+                        203,
+                        29,
+                        3,
+                        CodeData::U8(v.iter().map(|&z| z % 200).collect()),
+                    ),
+                    _ => c,
+                }
+            })
+            .collect();
+        let curve = gamma_curve(3);
+        let (frames, valid): (Vec<Image>, Vec<Plane<u8>>) =
+            codes.iter().zip(&ts).map(|(c, t)| warp_codes(c, t)).unzip();
+        let plain = merge(&frames, &valid, &exposures, &curve).unwrap();
+        let fused = merge_warped(&codes, &ts, &exposures, &curve).unwrap();
+        assert_eq!(bits_of(&plain.radiance), bits_of(&fused.radiance));
+        assert_eq!(plain.trusted, fused.trusted);
+    }
+
     #[test]
     fn merge_warped_is_merge_of_warped_frames_bit_for_bit() {
         let ts = [
