@@ -226,12 +226,17 @@ pub fn recover(
     check_inputs(frames, valid, exposures)?;
     check_params(frames.len(), reference, params)?;
     let flat = sampling::flatness(&frames[reference]);
+    let grid = sampling::Grid::new(flat.width(), flat.height());
     solve_curves(
         frames.len(),
         frames[0].n_channels(),
-        &flat,
+        &grid,
+        &grid.values(&flat),
         &|f, c, idx| frames[f].channels[c].data()[idx],
-        &|idx| valid.iter().all(|v| v.data()[idx] != 0),
+        &|k| {
+            let idx = grid.index(k);
+            valid.iter().all(|v| v.data()[idx] != 0)
+        },
         exposures,
         reference,
         params,
@@ -265,11 +270,20 @@ pub fn recover_warped(
                 .unwrap_or(0.0),
         }
     };
+    // the reference's flatness at the sampler's candidates: from its codes' rows (the usual
+    // case, the reference being the identity) or its warped guide plane
+    let grid = sampling::Grid::new(w, h);
     let flat = match &mats[reference] {
-        None => sampling::flatness_of(&codes[reference].guide()),
+        None => {
+            let (r, g) = (&codes[reference], codes[reference].guide_index());
+            sampling::grid_flatness(&grid, h, &|y, out: &mut [f32]| r.row_into(g, y, out))
+        }
         Some(_) => {
             let (img, _) = rigid::warp_codes(&codes[reference], &transforms[reference]);
-            sampling::flatness_of(img.guide_channel())
+            let guide = img.guide_channel();
+            sampling::grid_flatness(&grid, h, &|y, out: &mut [f32]| {
+                out.copy_from_slice(guide.row(y))
+            })
         }
     };
     // valid in every frame: the warps' masks, computed from the motions; each mask is an
@@ -286,20 +300,14 @@ pub fn recover_warped(
             })
             .collect()
     };
-    // as a per-pixel mask (one byte a pixel, filled row by row from the spans): the sampler
-    // asks per candidate pixel, and a lookup is cheaper than the division into row and column
-    let inside: Vec<u8> = {
-        use rayon::prelude::*;
-        let mut m = vec![0u8; w * h];
-        m.par_chunks_mut(w.max(1))
-            .zip(&spans)
-            .for_each(|(row, &(lo, hi))| row[lo..hi.max(lo)].fill(1));
-        m
+    let valid = |k: usize| {
+        let (x, y) = grid.xy(k);
+        (spans[y].0..spans[y].1).contains(&x)
     };
-    let valid = |idx: usize| inside[idx] != 0;
     solve_curves(
         codes.len(),
         nc,
+        &grid,
         &flat,
         &value,
         &valid,
@@ -338,12 +346,14 @@ fn check_params(n: usize, reference: usize, params: &ResponseParams) -> Result<(
 
 /// The per-channel solves, monotone fits and colour balance of [`recover`] on a bracket of
 /// `n` frames of `nc` channels read through `value(frame, channel, pixel index)` (aligned
-/// codes) and `valid(pixel index)` (valid in every frame), with the reference's flatness map.
+/// codes) and `valid(k)` (candidate `k` of `grid` is valid in every frame), with the
+/// reference's flatness at the candidates.
 #[allow(clippy::too_many_arguments)]
 fn solve_curves(
     n: usize,
     nc: usize,
-    flat: &Plane<f32>,
+    grid: &sampling::Grid,
+    flat: &[f32],
     value: &(dyn Fn(usize, usize, usize) -> f32 + Sync),
     valid: &(dyn Fn(usize) -> bool + Sync),
     exposures: &[f64],
@@ -358,7 +368,8 @@ fn solve_curves(
         .map(|c| {
             let idx = sampling::select_with(
                 &|idx| value(reference, c, idx),
-                &|idx| valid(idx),
+                &|k| valid(k),
+                grid,
                 flat,
                 c,
                 params.samples,

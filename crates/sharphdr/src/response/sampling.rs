@@ -18,62 +18,78 @@ const BAND: usize = 16;
 /// Fraction of the pixels of a band (the flattest) that are candidates.
 const FLAT_FRACTION: f64 = 0.25;
 
+/// The taps of [`blur1`]: a Gaussian of sigma 1 px, radius 3, normalised.
+fn blur_taps() -> [f32; 7] {
+    let raw: Vec<f32> = (-3i32..=3).map(|d| (-(d * d) as f32 / 2.0).exp()).collect();
+    let s: f32 = raw.iter().sum();
+    std::array::from_fn(|i| raw[i] / s)
+}
+
+/// The horizontal pass of [`blur1`] on one row: per pixel the sum over the taps in order,
+/// from 0, clamped at the ends (the interior as whole-row passes, vectorisable; the three
+/// columns at each end with clamped indices).
+fn blur_row(k: &[f32; 7], src: &[f32], dst: &mut [f32]) {
+    let w = src.len();
+    let edge = |x: usize| {
+        let mut acc = 0.0;
+        for (j, kv) in k.iter().enumerate() {
+            let xx = (x as isize + j as isize - 3).clamp(0, w as isize - 1) as usize;
+            acc += kv * src[xx];
+        }
+        acc
+    };
+    if w <= 6 {
+        for (x, d) in dst.iter_mut().enumerate() {
+            *d = edge(x);
+        }
+        return;
+    }
+    let inner = &mut dst[3..w - 3];
+    inner.fill(0.0);
+    for (j, &kv) in k.iter().enumerate() {
+        for (d, &s) in inner.iter_mut().zip(&src[j..j + w - 6]) {
+            *d += kv * s;
+        }
+    }
+    for x in (0..3).chain(w - 3..w) {
+        dst[x] = edge(x);
+    }
+}
+
+/// The vertical pass of [`blur1`] at row `y` of a plane of height `h` whose rows `row(r)`
+/// gives: per pixel the sum over the taps in order, from 0, rows clamped.
+fn blur_column<'a>(
+    k: &[f32; 7],
+    y: usize,
+    h: usize,
+    row: impl Fn(usize) -> &'a [f32],
+    dst: &mut [f32],
+) {
+    dst.fill(0.0);
+    for (j, &kv) in k.iter().enumerate() {
+        let r = row((y as isize + j as isize - 3).clamp(0, h as isize - 1) as usize);
+        for (d, &s) in dst.iter_mut().zip(r) {
+            *d += kv * s;
+        }
+    }
+}
+
 /// Blurs a plane with a separable Gaussian of sigma 1 px (radius 3), clamped borders. Rows
 /// in parallel; every output is the same sum in the same order whatever the thread count.
 fn blur1(p: &Plane<f32>) -> Plane<f32> {
     use rayon::prelude::*;
-    let k: Vec<f32> = {
-        let raw: Vec<f32> = (-3i32..=3).map(|d| (-(d * d) as f32 / 2.0).exp()).collect();
-        let s: f32 = raw.iter().sum();
-        raw.into_iter().map(|v| v / s).collect()
-    };
+    let k = blur_taps();
     let (w, h) = (p.width(), p.height());
     let mut tmp = Plane::<f32>::new(w, h);
-    // per pixel the sum over the taps in order, from 0: the interior as whole-row passes
-    // (vectorisable), the three columns at each border with clamped indices
     tmp.data_mut()
         .par_chunks_mut(w.max(1))
         .enumerate()
-        .for_each(|(y, dst)| {
-            let src = p.row(y);
-            let edge = |x: usize| {
-                let mut acc = 0.0;
-                for (j, kv) in k.iter().enumerate() {
-                    let xx = (x as isize + j as isize - 3).clamp(0, w as isize - 1) as usize;
-                    acc += kv * src[xx];
-                }
-                acc
-            };
-            if w <= 6 {
-                for (x, d) in dst.iter_mut().enumerate() {
-                    *d = edge(x);
-                }
-                return;
-            }
-            let inner = &mut dst[3..w - 3];
-            inner.fill(0.0);
-            for (j, &kv) in k.iter().enumerate() {
-                for (d, &s) in inner.iter_mut().zip(&src[j..j + w - 6]) {
-                    *d += kv * s;
-                }
-            }
-            for x in (0..3).chain(w - 3..w) {
-                dst[x] = edge(x);
-            }
-        });
+        .for_each(|(y, dst)| blur_row(&k, p.row(y), dst));
     let mut out = Plane::<f32>::new(w, h);
     out.data_mut()
         .par_chunks_mut(w.max(1))
         .enumerate()
-        .for_each(|(y, dst)| {
-            dst.fill(0.0);
-            for (j, &kv) in k.iter().enumerate() {
-                let r = tmp.row((y as isize + j as isize - 3).clamp(0, h as isize - 1) as usize);
-                for (d, &s) in dst.iter_mut().zip(r) {
-                    *d += kv * s;
-                }
-            }
-        });
+        .for_each(|(y, dst)| blur_column(&k, y, h, |r| tmp.row(r), dst));
     out
 }
 
@@ -128,6 +144,114 @@ pub fn flatness_of(guide: &Plane<f32>) -> Plane<f32> {
     grad2(&blur1(guide))
 }
 
+/// The sampler's candidate pixels: on large frames a regular grid of about 400 000 (more
+/// only cost time), every interior pixel on small ones; candidate `k` is pixel
+/// `(xs[k % nx], ys[k / nx])`, row-major, so that k's order is the pixel index's.
+#[derive(Clone, Debug)]
+pub struct Grid {
+    w: usize,
+    xs: Vec<usize>,
+    ys: Vec<usize>,
+}
+
+impl Grid {
+    /// The grid of a `w` x `h` frame.
+    pub fn new(w: usize, h: usize) -> Grid {
+        let stride = (((w * h) as f64 / 400_000.0).sqrt().floor() as usize).max(1);
+        Grid {
+            w,
+            xs: (1..w.saturating_sub(1)).step_by(stride).collect(),
+            ys: (1..h.saturating_sub(1)).step_by(stride).collect(),
+        }
+    }
+
+    /// Number of candidates.
+    pub fn len(&self) -> usize {
+        self.xs.len() * self.ys.len()
+    }
+
+    /// Whether there is none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The pixel `(x, y)` of candidate `k`.
+    #[inline]
+    pub fn xy(&self, k: usize) -> (usize, usize) {
+        let nx = self.xs.len();
+        (self.xs[k % nx], self.ys[k / nx])
+    }
+
+    /// The pixel index (`y * width + x`) of candidate `k`.
+    #[inline]
+    pub fn index(&self, k: usize) -> usize {
+        let (x, y) = self.xy(k);
+        y * self.w + x
+    }
+
+    /// `flat` (a frame-sized plane) at the candidates.
+    pub fn values(&self, flat: &Plane<f32>) -> Vec<f32> {
+        (0..self.len())
+            .map(|k| flat.data()[self.index(k)])
+            .collect()
+    }
+}
+
+/// Grid rows per parallel band of [`grid_flatness`].
+const GRID_BAND: usize = 32;
+
+/// [`flatness_of`] at the candidates of `grid` only, of the `w` x `h` guide plane whose row
+/// `y` `row(y, out)` writes: the same values, bit for bit (the same blur sums in the same
+/// order, the same central differences: every candidate is an interior pixel), without the
+/// full-size guide, blurred and gradient planes. Bands of grid rows in parallel, each
+/// blurring the source rows it needs (a few rows of overlap with its neighbours).
+pub fn grid_flatness(grid: &Grid, h: usize, row: &(impl Fn(usize, &mut [f32]) + Sync)) -> Vec<f32> {
+    use rayon::prelude::*;
+    let (w, nx) = (grid.w, grid.xs.len());
+    let k = blur_taps();
+    let mut out = vec![0.0f32; grid.len()];
+    if out.is_empty() {
+        return out;
+    }
+    out.par_chunks_mut(nx * GRID_BAND)
+        .enumerate()
+        .for_each(|(band, dst)| {
+            let ys = &grid.ys[band * GRID_BAND..(band * GRID_BAND + dst.len() / nx)];
+            // the blurred rows needed: each candidate row and its neighbours
+            let mut need: Vec<usize> = ys.iter().flat_map(|&y| [y - 1, y, y + 1]).collect();
+            need.sort_unstable();
+            need.dedup();
+            // the horizontal pass over the source rows those need (rows clamped)
+            let t0 = need[0].saturating_sub(3);
+            let t1 = (need[need.len() - 1] + 3).min(h - 1);
+            let mut src = vec![0.0f32; w];
+            let mut t = vec![0.0f32; (t1 - t0 + 1) * w];
+            for (r, dst) in (t0..=t1).zip(t.chunks_mut(w)) {
+                row(r, &mut src);
+                blur_row(&k, &src, dst);
+            }
+            let t_row = |r: usize| &t[(r - t0) * w..(r - t0 + 1) * w];
+            let mut b = vec![0.0f32; need.len() * w];
+            for (&r, dst) in need.iter().zip(b.chunks_mut(w)) {
+                blur_column(&k, r, h, t_row, dst);
+            }
+            let b_row = |r: usize| {
+                let i = need.binary_search(&r).expect("a needed row");
+                &b[i * w..(i + 1) * w]
+            };
+            for (&y, drow) in ys.iter().zip(dst.chunks_mut(nx)) {
+                let (above, mid, below) = (b_row(y - 1), b_row(y), b_row(y + 1));
+                for (d, &x) in drow.iter_mut().zip(&grid.xs) {
+                    // grad2's interior: x - 1, x + 1 and y - 1, y + 1 (dy = 2)
+                    let gx = (mid[x + 1] - mid[x - 1]) / 2.0;
+                    let gy = (below[x] - above[x]) / 2.0;
+                    *d = gx * gx + gy * gy;
+                }
+            }
+        });
+    out
+}
+
 /// `v.round()` (half away from zero), without the library call for the codes of `[0, 2^23)`
 /// (truncation, then the fraction, both exact there).
 #[inline]
@@ -146,10 +270,9 @@ pub(crate) fn round_code(v: f32) -> f32 {
 
 /// Picks up to `n` sample pixel indices (`y * width + x`) for channel `channel`: flat in the
 /// reference frame (`flat` from [`flatness`]), valid in every frame, unclipped in the
-/// reference, spread over the codes of that channel. On large frames only a regular grid of
-/// about 400 000 candidate pixels is considered (more only cost time). The result is sorted and
-/// deterministic for a given `seed`. Returns fewer than `n` when there are not enough
-/// candidates (possibly none).
+/// reference, spread over the codes of that channel, among the candidates of [`Grid`]. The
+/// result is sorted and deterministic for a given `seed`. Returns fewer than `n` when there
+/// are not enough candidates (possibly none).
 pub fn select(
     frames: &[Image],
     valid: &[Plane<u8>],
@@ -160,10 +283,15 @@ pub fn select(
     seed: u64,
 ) -> Vec<usize> {
     let refp = &frames[reference].channels[channel];
+    let grid = Grid::new(flat.width(), flat.height());
     select_with(
         &|idx| refp.data()[idx],
-        &|idx| valid.iter().all(|v| v.data()[idx] != 0),
-        flat,
+        &|k| {
+            let idx = grid.index(k);
+            valid.iter().all(|v| v.data()[idx] != 0)
+        },
+        &grid,
+        &grid.values(flat),
         channel,
         n,
         seed,
@@ -171,55 +299,45 @@ pub fn select(
 }
 
 /// [`select`] on a bracket read through `code(idx)` (the reference frame's value of `channel`
-/// at pixel index `idx`) and `valid(idx)` (the pixel is valid in every frame), of the size
-/// of `flat`: the same samples as [`select`] on frames and masks holding those values.
+/// at pixel index `idx`) and `valid(k)` (candidate `k` of `grid` is valid in every frame),
+/// with `flat` the flatness at the candidates ([`Grid::values`] of [`flatness`], or
+/// [`grid_flatness`]): the same samples as [`select`] on frames and masks holding those
+/// values.
 pub(crate) fn select_with(
     code: &impl Fn(usize) -> f32,
     valid: &impl Fn(usize) -> bool,
-    flat: &Plane<f32>,
+    grid: &Grid,
+    flat: &[f32],
     channel: usize,
     n: usize,
     seed: u64,
 ) -> Vec<usize> {
-    let (w, h) = (flat.width(), flat.height());
-    let g2 = flat;
-    let stride = (((w * h) as f64 / 400_000.0).sqrt().floor() as usize).max(1);
     let nb = 256usize.div_ceil(BAND);
-    // the candidates of the grid, by number k (row-major: k's order is the pixel index's),
-    // each as (flatness, k) in its code band; a first pass finds each candidate's band and
-    // the band sizes, so that the bands are allocated once at their size (half the memory
-    // of (flatness, index) pairs, no regrowth)
-    let (xs, ys): (Vec<usize>, Vec<usize>) = (
-        (1..w.saturating_sub(1)).step_by(stride).collect(),
-        (1..h.saturating_sub(1)).step_by(stride).collect(),
-    );
-    let nx = xs.len();
-    let mut band_of = vec![u8::MAX; nx * ys.len()];
+    // the candidates by number k, each as (flatness, k) in its code band; a first pass finds
+    // each candidate's band and the band sizes, so that the bands are allocated once at
+    // their size (half the memory of (flatness, index) pairs, no regrowth)
+    let mut band_of = vec![u8::MAX; grid.len()];
     let mut sizes = vec![0usize; nb];
-    for (j, &y) in ys.iter().enumerate() {
-        for (i, &x) in xs.iter().enumerate() {
-            let idx = y * w + x;
-            let z = round_code(code(idx));
-            if !(1.0..=254.0).contains(&z) {
-                continue;
-            }
-            if !valid(idx) {
-                continue;
-            }
-            let b = z as usize / BAND;
-            band_of[j * nx + i] = b as u8;
-            sizes[b] += 1;
+    for (k, bk) in band_of.iter_mut().enumerate() {
+        let z = round_code(code(grid.index(k)));
+        if !(1.0..=254.0).contains(&z) {
+            continue;
         }
+        if !valid(k) {
+            continue;
+        }
+        let b = z as usize / BAND;
+        *bk = b as u8;
+        sizes[b] += 1;
     }
     let mut bands: Vec<Vec<(f32, u32)>> = sizes.iter().map(|&n| Vec::with_capacity(n)).collect();
     for (k, &b) in band_of.iter().enumerate() {
         if b != u8::MAX {
-            let idx = ys[k / nx] * w + xs[k % nx];
             // at most (w h) / stride^2 < 1.6 million candidates: a u32
-            bands[b as usize].push((g2.data()[idx], k as u32));
+            bands[b as usize].push((flat[k], k as u32));
         }
     }
-    let index_of = |k: u32| ys[k as usize / nx] * w + xs[k as usize % nx];
+    let index_of = |k: u32| grid.index(k as usize);
     // the flattest fraction of each band
     for b in bands.iter_mut() {
         let keep = ((b.len() as f64 * FLAT_FRACTION).ceil() as usize).min(b.len());
@@ -300,6 +418,39 @@ mod tests {
         }
         for x in v {
             assert_eq!(round_code(x).to_bits(), x.round().to_bits(), "{x}");
+        }
+    }
+
+    /// The banded flatness at the grid's candidates is the full map's there, bit for bit,
+    /// for grids of stride 1, 2 and 3, odd sizes, and frames too small for the blur's
+    /// interior.
+    #[test]
+    fn grid_flatness_is_the_flatness_map_at_the_candidates() {
+        for &(w, h) in &[
+            (5usize, 4usize),
+            (7, 9),
+            (64, 33),
+            (1601, 1000),
+            (2001, 1800),
+        ] {
+            let mut s = (w * 31 + h) as u32;
+            let p = Plane::from_fn(w, h, |x, y| {
+                s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+                // texture plus a ramp: every blur tap and difference matters
+                ((s >> 9) % 97) as f32 + 0.37 * x as f32 + 0.11 * y as f32
+            });
+            let grid = Grid::new(w, h);
+            let full = grid.values(&flatness_of(&p));
+            let banded = grid_flatness(&grid, h, &|y, out: &mut [f32]| {
+                out.copy_from_slice(p.row(y))
+            });
+            assert_eq!(full.len(), banded.len());
+            assert!(
+                full.iter()
+                    .zip(&banded)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{w}x{h}"
+            );
         }
     }
 
