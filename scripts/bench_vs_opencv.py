@@ -3,6 +3,11 @@
 
   python3 scripts/bench_vs_opencv.py [--runs 5] [--bin target/release/sharphdr] [--extra "--no-deblur"]
 
+Each run writes a new output file (the previous run's is deleted before the timing starts):
+replacing an existing 18 MB EXR adds its deletion by the filesystem to the write, 10-30 ms on
+this machine's ext4, a cost of the old file rather than of the merge. `--overwrite` times
+the replacement instead (every run writing the same path).
+
 `--bin` may be given more than once (two builds compared in the same run: each run times
 OpenCV, then every binary in turn, so all see the same load).
 
@@ -32,6 +37,7 @@ def main():
     ap.add_argument("--bin", action="append", default=None)
     ap.add_argument("--extra", default="")
     ap.add_argument("--case", default=None)
+    ap.add_argument("--overwrite", action="store_true")
     a = ap.parse_args()
     bins = a.bin or [os.path.join(ROOT, "target", "release", "sharphdr")]
     import peers  # noqa: E402
@@ -52,7 +58,11 @@ def main():
         ocv.append(dt)
         for b, exe in enumerate(bins):
             rep = os.path.join(out, "report.json")
-            cmd = ["/usr/bin/time", "-f", "%M", exe, "merge", *files, "-o", os.path.join(out, "out.exr"),
+            dst = os.path.join(out, "out.exr")
+            if not a.overwrite and os.path.exists(dst):
+                os.remove(dst)
+                os.sync()
+            cmd = ["/usr/bin/time", "-f", "%M", exe, "merge", *files, "-o", dst,
                    "--report", rep] + a.extra.split()
             t0 = time.perf_counter()
             p = subprocess.run(cmd, capture_output=True, text=True)
@@ -62,7 +72,8 @@ def main():
             rss[b].append(int(p.stderr.strip().splitlines()[-1]) * 1024)
             stages[b].append(json.load(open(rep))["milliseconds"])
     mo = statistics.median(ocv)
-    print(f"case: {os.path.basename(case)} ({len(files)} x {w}x{h} JPEG), {a.runs} alternating runs")
+    mode = "replacing the previous output" if a.overwrite else "each to a new output file"
+    print(f"case: {os.path.basename(case)} ({len(files)} x {w}x{h} JPEG), {a.runs} alternating runs, {mode}")
     print(f"opencv align+calibrate+merge (decoded frames): median {mo:.3f} s  {['%.3f' % x for x in ocv]}")
     for b, exe in enumerate(bins):
         ms = statistics.median(ours[b])
