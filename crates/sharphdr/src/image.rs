@@ -306,28 +306,20 @@ impl Codes {
     /// must lie inside the row). The samples are read a pixel's worth at a time, so that
     /// the loop vectorises for one, three and four channels.
     pub fn span_into(&self, c: usize, y: usize, x0: usize, out: &mut [f32]) {
-        fn gather<T: Copy, const NC: usize>(
-            src: &[T],
-            c: usize,
-            out: &mut [f32],
-            f: impl Fn(T) -> f32,
-        ) {
-            let src = &src[..out.len() * NC];
-            for (o, px) in out.iter_mut().zip(src.chunks_exact(NC)) {
+        // inlined with a constant `nc` for the common layouts, so that each loop vectorises
+        #[inline(always)]
+        fn gather<T: Copy>(src: &[T], nc: usize, c: usize, out: &mut [f32], f: impl Fn(T) -> f32) {
+            let src = &src[..out.len() * nc];
+            for (o, px) in out.iter_mut().zip(src.chunks_exact(nc)) {
                 *o = f(px[c]);
             }
         }
         fn any<T: Copy>(src: &[T], nc: usize, c: usize, out: &mut [f32], f: impl Fn(T) -> f32) {
             match nc {
-                1 => gather::<T, 1>(src, c, out, f),
-                3 => gather::<T, 3>(src, c, out, f),
-                4 => gather::<T, 4>(src, c, out, f),
-                _ => {
-                    let src = &src[..out.len() * nc];
-                    for (o, px) in out.iter_mut().zip(src.chunks_exact(nc)) {
-                        *o = f(px[c]);
-                    }
-                }
+                1 => gather(src, 1, c, out, f),
+                3 => gather(src, 3, c, out, f),
+                4 => gather(src, 4, c, out, f),
+                _ => gather(src, nc, c, out, f),
             }
         }
         let (w, nc) = (self.width, self.n_channels);

@@ -225,13 +225,13 @@ pub fn recover(
 ) -> Result<ResponseCurve> {
     check_inputs(frames, valid, exposures)?;
     check_params(frames.len(), reference, params)?;
-    let flat = sampling::flatness(&frames[reference]);
-    let grid = sampling::Grid::new(flat.width(), flat.height());
+    let guide = frames[reference].guide_channel();
+    let grid = sampling::Grid::new(guide.width(), guide.height());
     solve_curves(
         frames.len(),
         frames[0].n_channels(),
         &grid,
-        &grid.values(&flat),
+        &sampling::grid_flatness_of(&grid, guide),
         &|f, c, idx| frames[f].channels[c].data()[idx],
         &|k| {
             let idx = grid.index(k);
@@ -280,10 +280,7 @@ pub fn recover_warped(
         }
         Some(_) => {
             let (img, _) = rigid::warp_codes(&codes[reference], &transforms[reference]);
-            let guide = img.guide_channel();
-            sampling::grid_flatness(&grid, h, &|y, out: &mut [f32]| {
-                out.copy_from_slice(guide.row(y))
-            })
+            sampling::grid_flatness_of(&grid, img.guide_channel())
         }
     };
     // valid in every frame: the warps' masks, computed from the motions; each mask is an

@@ -252,6 +252,13 @@ pub fn grid_flatness(grid: &Grid, h: usize, row: &(impl Fn(usize, &mut [f32]) + 
     out
 }
 
+/// [`grid_flatness`] of a guide plane's rows.
+pub fn grid_flatness_of(grid: &Grid, guide: &Plane<f32>) -> Vec<f32> {
+    grid_flatness(grid, guide.height(), &|y, out: &mut [f32]| {
+        out.copy_from_slice(guide.row(y))
+    })
+}
+
 /// `v.round()` (half away from zero), without the library call for the codes of `[0, 2^23)`
 /// (truncation, then the fraction, both exact there).
 #[inline]
@@ -441,9 +448,7 @@ mod tests {
             });
             let grid = Grid::new(w, h);
             let full = grid.values(&flatness_of(&p));
-            let banded = grid_flatness(&grid, h, &|y, out: &mut [f32]| {
-                out.copy_from_slice(p.row(y))
-            });
+            let banded = grid_flatness_of(&grid, &p);
             assert_eq!(full.len(), banded.len());
             assert!(
                 full.iter()
