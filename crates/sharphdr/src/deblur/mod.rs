@@ -843,29 +843,40 @@ fn percentile99(p: &Plane<f32>) -> f32 {
     x.max(1e-20)
 }
 
-/// Box mean with radius `r` on a `w x h` grid (circular), separable.
+/// Box mean with radius `r` on a `w x h` grid (circular), separable: a running sum along each
+/// row, then one down the columns (all columns at once, a row at a time).
 fn box_blur(v: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
     if r == 0 {
         return v.to_vec();
     }
     let n = (2 * r + 1) as f32;
+    // the circular index `k - r` (mod len) of window position k
+    let wrap = |k: usize, len: usize| (k + len - r % len) % len;
     let mut tmp = vec![0.0f32; w * h];
-    for y in 0..h {
-        let row = &v[y * w..(y + 1) * w];
-        let mut s: f32 = (0..=2 * r).map(|k| row[(k + w - r % w) % w]).sum();
-        for x in 0..w {
-            tmp[y * w + x] = s / n;
-            s += row[(x + r + 1) % w] - row[(x + w - r % w) % w];
-        }
-    }
+    // the columns entering and leaving the window at each x, and the rows at each y
+    let (enter_x, leave_x): (Vec<usize>, Vec<usize>) =
+        (0..w).map(|x| ((x + r + 1) % w, wrap(x, w))).unzip();
+    tmp.par_chunks_mut(w)
+        .zip(v.par_chunks(w))
+        .for_each(|(out, row)| {
+            let mut s: f32 = (0..=2 * r).map(|k| row[wrap(k, w)]).sum();
+            for x in 0..w {
+                out[x] = s / n;
+                s += row[enter_x[x]] - row[leave_x[x]];
+            }
+        });
     let mut out = vec![0.0f32; w * h];
-    for x in 0..w {
-        let mut s: f32 = (0..=2 * r)
-            .map(|k| tmp[((k + h - r % h) % h) * w + x])
-            .sum();
-        for y in 0..h {
-            out[y * w + x] = s / n;
-            s += tmp[((y + r + 1) % h) * w + x] - tmp[((y + h - r % h) % h) * w + x];
+    // per column, the same running sum in the same order as one column at a time
+    let mut s: Vec<f32> = (0..w)
+        .map(|x| (0..=2 * r).map(|k| tmp[wrap(k, h) * w + x]).sum())
+        .collect();
+    for y in 0..h {
+        let (enter, leave) = ((y + r + 1) % h, wrap(y, h));
+        let o = &mut out[y * w..(y + 1) * w];
+        let (te, tl) = (&tmp[enter * w..][..w], &tmp[leave * w..][..w]);
+        for x in 0..w {
+            o[x] = s[x] / n;
+            s[x] += te[x] - tl[x];
         }
     }
     out
@@ -1147,11 +1158,13 @@ fn prior_terms(
     measured_precision: f32,
 ) -> ([Vec<f32>; 2], Vec<f32>) {
     let mut p = vec![0.0f32; gw * gh];
-    for wi in &obs.w {
-        for (a, &b) in p.iter_mut().zip(wi) {
-            *a += b;
+    p.par_chunks_mut(gw).enumerate().for_each(|(y, row)| {
+        for wi in &obs.w {
+            for (a, &b) in row.iter_mut().zip(&wi[y * gw..(y + 1) * gw]) {
+                *a += b;
+            }
         }
-    }
+    });
     // a pixel counts as measured when its precision is at least MEASURED_PRECISION of the
     // median: the hat weights of nearly clipped codes reach 1e-9 of it, and a pixel held by so
     // little data and a prior of the same weight is all but free (on memorial-camera3 a few
@@ -1198,12 +1211,19 @@ fn prior_terms(
         .collect();
     // a gradient's weight is the smaller precision of its two pixels: a dark pixel's huge
     // precision must not pull its bright neighbour across an edge
-    let ox: Vec<f32> = (0..gw * gh)
-        .map(|i| omega[i].min(omega[(i / gw) * gw + (i % gw + 1) % gw]))
-        .collect();
-    let oy: Vec<f32> = (0..gw * gh)
-        .map(|i| omega[i].min(omega[(i + gw) % (gw * gh)]))
-        .collect();
+    let mut ox = vec![0.0f32; gw * gh];
+    let mut oy = vec![0.0f32; gw * gh];
+    ox.par_chunks_mut(gw)
+        .zip(oy.par_chunks_mut(gw))
+        .enumerate()
+        .for_each(|(y, (rx, ry))| {
+            let row = &omega[y * gw..(y + 1) * gw];
+            let below = &omega[((y + 1) % gh) * gw..][..gw];
+            for x in 0..gw {
+                rx[x] = row[x].min(row[(x + 1) % gw]);
+                ry[x] = row[x].min(below[x]);
+            }
+        });
     // pull strength: a tenth of the nearby precision where no frame measures the pixel (all
     // clipped, or the padding), nothing elsewhere
     let mu: Vec<f32> = p
@@ -1882,6 +1902,73 @@ fn paper_method(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The box mean one column at a time (the earlier implementation): the row-at-a-time
+    /// column pass must give the same bits, and both the circular mean of the definition.
+    fn box_blur_by_columns(v: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
+        let n = (2 * r + 1) as f32;
+        let mut tmp = vec![0.0f32; w * h];
+        for y in 0..h {
+            let row = &v[y * w..(y + 1) * w];
+            let mut s: f32 = (0..=2 * r).map(|k| row[(k + w - r % w) % w]).sum();
+            for x in 0..w {
+                tmp[y * w + x] = s / n;
+                s += row[(x + r + 1) % w] - row[(x + w - r % w) % w];
+            }
+        }
+        let mut out = vec![0.0f32; w * h];
+        for x in 0..w {
+            let mut s: f32 = (0..=2 * r)
+                .map(|k| tmp[((k + h - r % h) % h) * w + x])
+                .sum();
+            for y in 0..h {
+                out[y * w + x] = s / n;
+                s += tmp[((y + r + 1) % h) * w + x] - tmp[((y + h - r % h) % h) * w + x];
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn box_blur_matches_the_column_pass_and_the_definition() {
+        let mut state = 3u64;
+        for (w, h) in [(37usize, 23usize), (5, 9), (64, 1), (1, 17)] {
+            let v: Vec<f32> = (0..w * h)
+                .map(|_| {
+                    state = state
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    ((state >> 40) as f32 / (1u64 << 24) as f32) - 0.3
+                })
+                .collect();
+            for r in [1usize, 2, 4, 11, 30] {
+                let got = box_blur(&v, w, h, r);
+                let old = box_blur_by_columns(&v, w, h, r);
+                assert!(
+                    got.iter()
+                        .zip(&old)
+                        .all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "{w}x{h} r {r}: not the same bits"
+                );
+                let n = (2 * r + 1) as f64;
+                for y in 0..h {
+                    for x in 0..w {
+                        let mut m = 0.0f64;
+                        for dy in -(r as isize)..=r as isize {
+                            for dx in -(r as isize)..=r as isize {
+                                let xx = (x as isize + dx).rem_euclid(w as isize) as usize;
+                                let yy = (y as isize + dy).rem_euclid(h as isize) as usize;
+                                m += v[yy * w + xx] as f64;
+                            }
+                        }
+                        let m = m / (n * n);
+                        // f32 running sums over up to 61 x 61 values of magnitude < 1
+                        assert!((got[y * w + x] as f64 - m).abs() < 1e-4, "{w}x{h} r {r}");
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn window_extremes_match_the_naive_windows() {
