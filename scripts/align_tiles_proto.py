@@ -71,6 +71,33 @@ def tile_refine(ref, mov, t, sigma, T=96, lo=4, hi=251):
     ddx,ddy,dth=sol
     # compose: frame pos = A(p-c)+c+d; warped(p)=mov at that; the tile shift s means warped(p+s)=ref(p)... sign check via test
     return dict(dx=t['dx']+ddx, dy=t['dy']+ddy, theta_deg=t['theta_deg']+np.degrees(dth)), len(pts)
+def shift_refit(ref, mov, t, sigma=3.0, iters=15, lo=3, hi=252, huber=6.0):
+    """Translation-only Gauss-Newton at fixed rotation on histogram-matched, smoothed planes
+    (as sharphdr's refinement, without its rotation)."""
+    h,w=ref.shape; c=((w-1)/2,(h-1)/2)
+    t=dict(t)
+    a=cv2.GaussianBlur(ref,(0,0),sigma)
+    ua=cv2.GaussianBlur(((ref>lo)&(ref<hi)).astype(np.float32),(0,0),sigma)>=0.999
+    for _ in range(iters):
+        wm=warp(mov,t,c)
+        fin=np.isfinite(wm); wm0=np.where(fin,wm,0)
+        um=cv2.GaussianBlur(((wm0>lo)&(wm0<hi)&fin).astype(np.float32),(0,0),sigma)>=0.999
+        valid=ua&um
+        m=hmatch(wm0,ref,valid&fin).astype(np.float32)
+        b=cv2.GaussianBlur(m,(0,0),sigma)
+        gy,gx=np.gradient(b)
+        r=(b-a)[valid]; gx=gx[valid]; gy=gy[valid]
+        wt=np.where(np.abs(r)<=huber,1.0,huber/np.maximum(np.abs(r),1e-9))
+        A=np.array([[np.sum(wt*gx*gx),np.sum(wt*gx*gy)],[np.sum(wt*gx*gy),np.sum(wt*gy*gy)]])
+        bb=-np.array([np.sum(wt*gx*r),np.sum(wt*gy*r)])
+        d=np.linalg.solve(A,bb)
+        # the warped image samples mov at A(p-c)+c+d; a residual shift of the warped plane by s
+        # moves the sample point by A^T... small angles: d in frame coordinates ~ d in warped ones
+        th=np.radians(t['theta_deg']); R=np.array([[np.cos(th),np.sin(th)],[-np.sin(th),np.cos(th)]])
+        dd=R@d
+        t['dx']+=float(np.clip(dd[0],-1,1)); t['dy']+=float(np.clip(dd[1],-1,1))
+        if np.abs(d).max()<5e-3: break
+    return t
 def run(case, sigma, sign):
     tr=json.load(open(f'{D}/{case}/truth.json'))
     fr=tr['frames']; files=[f'{D}/{case}/{f["file"]}' for f in fr]
@@ -93,7 +120,13 @@ def run(case, sigma, sign):
         def err(t): return np.hypot(t['dx']-cent[0],t['dy']-cent[1]), abs(t['theta_deg']-f['theta_deg'])
         e0=err(al[i]); e1=err(t2)
         out.append((i,e0,e1,n))
-        NEW[i]=dict(dx=al[i]['dx'],dy=al[i]['dy'],theta_deg=t2['theta_deg'])
+        if os.environ.get('REFIT'):
+            t3=shift_refit(ref,mov,dict(dx=al[i]['dx'],dy=al[i]['dy'],theta_deg=t2['theta_deg']))
+            e3=err(t3)
+            print(f'{case:26s} {i} refit shift {e3[0]:6.2f}px {e3[1]:.3f}deg',flush=True)
+            NEW[i]=t3
+        else:
+            NEW[i]=dict(dx=al[i]['dx'],dy=al[i]['dy'],theta_deg=t2['theta_deg'])
         print(f'{case:26s} {i} before {e0[0]:6.2f}px {e0[1]:.3f}deg  after {e1[0]:6.2f}px {e1[1]:.3f}deg  tiles {n}',flush=True)
     json.dump(NEW,open(f'{OUT}/{case}.tilerot.json','w'))
     return out

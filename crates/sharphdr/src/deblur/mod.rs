@@ -707,9 +707,25 @@ impl Window {
         outside: f32,
         f: impl Fn(usize, usize) -> f32,
     ) -> Vec<f32> {
-        let mut v = vec![outside; self.gw * self.gh];
-        self.for_each_inside(iw, ih, |i, x, y| v[i] = f(x, y));
+        let mut v = Vec::new();
+        self.gather_into(&mut v, iw, ih, outside, f);
         v
+    }
+    /// [`Window::gather`] into `v` (resized to the grid; its old values are overwritten).
+    fn gather_into(
+        &self,
+        v: &mut Vec<f32>,
+        iw: usize,
+        ih: usize,
+        outside: f32,
+        f: impl Fn(usize, usize) -> f32,
+    ) {
+        if v.len() == self.gw * self.gh {
+            v.fill(outside);
+        } else {
+            *v = vec![outside; self.gw * self.gh];
+        }
+        self.for_each_inside(iw, ih, |i, x, y| v[i] = f(x, y));
     }
     /// Calls `f(grid index, x, y)` for every grid pixel inside the `iw x ih` image.
     fn for_each_inside(&self, iw: usize, ih: usize, mut f: impl FnMut(usize, usize, usize)) {
@@ -776,20 +792,41 @@ fn observations(
     win: &Window,
     wnorm: Option<f64>,
 ) -> (Observations, f64) {
+    observations_into(input, tables, c, scale, win, wnorm, None)
+}
+
+/// [`observations`] written into `reuse`'s vectors where given (an earlier channel's
+/// observations on the same window): the same values, without fresh pages for every channel
+/// of the full-resolution solve (a page fault per 4 KiB of ten image-sized grids).
+fn observations_into(
+    input: &DeblurInput,
+    tables: &[[f32; 256]],
+    c: usize,
+    scale: f32,
+    win: &Window,
+    wnorm: Option<f64>,
+    reuse: Option<Observations>,
+) -> (Observations, f64) {
     let (iw, ih) = (input.initial.width(), input.initial.height());
     let n = input.frames.len();
+    let len = win.gw * win.gh;
+    let (mut b, mut w) = match reuse {
+        Some(o) if o.b.len() == n && o.b.iter().chain(&o.w).all(|v| v.len() == len) => (o.b, o.w),
+        _ => (vec![Vec::new(); n], vec![Vec::new(); n]),
+    };
     // frames in parallel (each gather is independent; the same values for any thread count)
-    let (b, mut w): (Vec<Vec<f32>>, Vec<Vec<f32>>) = (0..n)
-        .into_par_iter()
-        .map(|i| {
+    b.par_iter_mut()
+        .zip(w.par_iter_mut())
+        .enumerate()
+        .for_each(|(i, (bi, wi))| {
             let f = &input.frames[i];
             let e = input.exposures[i];
             let ch = &f.channels[c];
-            let bi = win.gather(iw, ih, 0.0, |x, y| {
+            win.gather_into(bi, iw, ih, 0.0, |x, y| {
                 input.curve.exposure(c, ch.get(x, y)) / (e as f32 * scale)
             });
             let e2 = (e * e) as f32;
-            let wi = win.gather(iw, ih, 0.0, |x, y| {
+            win.gather_into(wi, iw, ih, 0.0, |x, y| {
                 if input.valid[i].get(x, y) == 0 {
                     return 0.0;
                 }
@@ -801,9 +838,7 @@ fn observations(
                 let z = ch.get(x, y).round().clamp(0.0, 255.0) as usize;
                 tables[c][z] * taper_high(zmax as f64) as f32 * e2
             });
-            (bi, wi)
-        })
-        .unzip();
+        });
     let norm = wnorm.unwrap_or_else(|| {
         let mut s = 0.0f64;
         let mut cnt = 0usize;
@@ -1598,9 +1633,11 @@ fn solve_full(
         .chain((0..nc).filter(|&c| c != gc))
         .collect();
     let sparse = params.prior_exponent < 2.0;
+    // the previous channel's observation grids, written over by the next channel's
+    let mut spare: Option<Observations> = None;
     for c in order {
         let scale = scales[c];
-        let (obs, _) = observations(input, tables, c, scale, &fwin, None);
+        let (obs, _) = observations_into(input, tables, c, scale, &fwin, None, spare.take());
         let (mut omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r, 0.0);
         let fill =
             fwin.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y) / scales[c]);
@@ -1676,11 +1713,14 @@ fn solve_full(
             }
         });
         let plane = Plane::from_vec(w, h, data);
-        // the solve's grids are no longer needed (lower peak memory for the clamp)
+        // the solve's grids are no longer needed (lower peak memory for the clamp); the
+        // observations' are kept for the next channel (the clamp needs less than the solve)
         drop(sys);
-        drop((obs, omega, mu, fill, e));
+        drop((omega, mu, fill, e));
+        spare = Some(obs);
         channels[c] = Some(clamp_to_merge(&plane, &input.initial.channels[c], r));
     }
+    drop(spare);
     (
         Image::from_planes(channels.into_iter().flatten().collect()),
         final_energy,
