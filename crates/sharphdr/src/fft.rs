@@ -160,6 +160,18 @@ impl Fft2 {
     /// Forward transform of `input` (`width * height` values, row-major) into `out`
     /// (`spectrum_len()` values, column-major).
     pub fn forward(&self, input: &[f32], out: &mut [C32]) {
+        self.forward_rows(input, |_| true, out)
+    }
+
+    /// [`Fft2::forward`] of an input that is zero outside the rows where `nonzero(y)` holds:
+    /// the other rows' transforms (zero) are not computed. The same values as `forward`
+    /// (at most the sign of a zero differs).
+    pub fn forward_rows(
+        &self,
+        input: &[f32],
+        nonzero: impl Fn(usize) -> bool + Sync,
+        out: &mut [C32],
+    ) {
         let (w, h) = (self.width, self.height);
         let wc = w / 2 + 1;
         assert_eq!(input.len(), w * h, "Fft2::forward input length");
@@ -169,6 +181,10 @@ impl Fft2 {
         temp.par_chunks_mut(wc).enumerate().for_each_init(
             || (vec![0.0f32; w], self.row_fwd.make_scratch_vec()),
             |(buf, scratch), (y, row)| {
+                if !nonzero(y) {
+                    row.fill(C32::new(0.0, 0.0));
+                    return;
+                }
                 buf.copy_from_slice(&input[y * w..(y + 1) * w]);
                 self.row_fwd
                     .process_with_scratch(buf, row, scratch)
@@ -183,6 +199,17 @@ impl Fft2 {
     /// Inverse transform of `spec` (destroyed) into `out` (`width * height`, row-major),
     /// divided by `width * height`.
     pub fn inverse(&self, spec: &mut [C32], out: &mut [f32]) {
+        self.inverse_rows(spec, |_| true, out)
+    }
+
+    /// [`Fft2::inverse`] computing only the output rows where `wanted(y)` holds (the others
+    /// are left as they were): the same values there, bit for bit.
+    pub fn inverse_rows(
+        &self,
+        spec: &mut [C32],
+        wanted: impl Fn(usize) -> bool + Sync,
+        out: &mut [f32],
+    ) {
         let (w, h) = (self.width, self.height);
         let wc = w / 2 + 1;
         assert_eq!(spec.len(), h * wc, "Fft2::inverse input length");
@@ -193,9 +220,13 @@ impl Fft2 {
         let norm = 1.0 / (w as f32 * h as f32);
         out.par_chunks_mut(w)
             .zip(temp.par_chunks_mut(wc))
+            .enumerate()
             .for_each_init(
                 || self.row_inv.make_scratch_vec(),
-                |scratch, (row, buf)| {
+                |scratch, (y, (row, buf))| {
+                    if !wanted(y) {
+                        return;
+                    }
                     // a Hermitian spectrum has real DC (and Nyquist) terms; drop rounding residue
                     buf[0].im = 0.0;
                     if w % 2 == 0 {
@@ -246,7 +277,8 @@ impl Fft2 {
             }
         }
         let mut out = self.new_spectrum();
-        self.forward(&buf, &mut out);
+        // only the kernel's rows (wrapped around row 0) are non-zero
+        self.forward_rows(&buf, |y| wrapped_distance(y, h) <= r as usize, &mut out);
         out
     }
 
@@ -258,6 +290,11 @@ impl Fft2 {
         multiply(&mut s, kspec, correlate);
         self.inverse(&mut s, out);
     }
+}
+
+/// The circular distance of row (or column) `y` from 0 on a grid of `n`.
+pub fn wrapped_distance(y: usize, n: usize) -> usize {
+    y.min(n - y)
 }
 
 /// `a *= b` (or `a *= conj(b)` when `conj_b`), element-wise.
@@ -314,6 +351,52 @@ pub fn convolve_naive(img: &Plane<f32>, kernel: &[f32], ksize: usize) -> Plane<f
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    /// The row-restricted transforms give the full transforms' values: the forward one of an
+    /// input that is zero outside the given rows (up to the sign of zeros), the inverse one on
+    /// the rows asked for (bit for bit), on even and odd grids, with the kernels' wrapped rows.
+    #[test]
+    fn row_restricted_transforms_match_the_full_ones() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for (w, h, r) in [
+            (48usize, 40usize, 3usize),
+            (45, 27, 7),
+            (16, 15, 7),
+            (30, 9, 4),
+        ] {
+            let fft = Fft2::new(w, h);
+            let near = |y: usize| wrapped_distance(y, h) <= r;
+            let input: Vec<f32> = (0..w * h)
+                .map(|i| {
+                    if near(i / w) {
+                        rng.gen_range(-1.0..1.0)
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            let (mut a, mut b) = (fft.new_spectrum(), fft.new_spectrum());
+            fft.forward(&input, &mut a);
+            fft.forward_rows(&input, near, &mut b);
+            assert!(a.iter().zip(&b).all(|(x, y)| x == y), "{w}x{h} forward");
+            let mut spec: Vec<C32> = a.clone();
+            let mut spec2 = spec.clone();
+            let mut full = vec![0.0f32; w * h];
+            let mut part = vec![7.0f32; w * h];
+            fft.inverse(&mut spec, &mut full);
+            fft.inverse_rows(&mut spec2, near, &mut part);
+            for y in 0..h {
+                for x in 0..w {
+                    let (f, p) = (full[y * w + x], part[y * w + x]);
+                    if near(y) {
+                        assert_eq!(f.to_bits(), p.to_bits(), "{w}x{h} inverse at {x},{y}");
+                    } else {
+                        assert_eq!(p, 7.0, "{w}x{h}: row {y} was not to be written");
+                    }
+                }
+            }
+        }
+    }
     use rand_chacha::ChaCha8Rng;
 
     #[test]

@@ -9,7 +9,7 @@
 //!   clipped, invalid and padded pixels. Then negatives are clipped, small taps dropped and the
 //!   sum normalised.
 
-use crate::fft::{multiply, Fft2, C32};
+use crate::fft::{multiply, wrapped_distance, Fft2, C32};
 
 /// A blur kernel: odd `size x size`, non-negative, sums to 1, row-major; the centre tap is
 /// at `(size / 2, size / 2)` and means "no shift".
@@ -351,6 +351,13 @@ pub(crate) fn estimate_gradients(
         };
     }
     let gamma = p.gamma * energy;
+    // per direction, the rows where the mask is not zero throughout
+    let masked_rows: [Vec<bool>; 2] = [0, 1].map(|d| {
+        mask[d]
+            .chunks(w)
+            .map(|r| r.iter().any(|&m| m != 0.0))
+            .collect()
+    });
     let apply = |k: &[f64]| -> Vec<f64> {
         let kf: Vec<f32> = k.iter().map(|&v| v as f32).collect();
         let ks = fft.kernel_spectrum(&kf, size);
@@ -364,13 +371,15 @@ pub(crate) fn estimate_gradients(
             for (t, &m) in tmp.iter_mut().zip(mask[d]) {
                 *t *= m;
             }
-            fft.forward(&tmp, &mut spec);
+            // rows the mask zeroes entirely transform to zero
+            fft.forward_rows(&tmp, |y| masked_rows[d][y], &mut spec);
             multiply(&mut spec, &s_spec[d], true);
             for (a, s) in acc.iter_mut().zip(&spec) {
                 *a += s;
             }
         }
-        fft.inverse(&mut acc, &mut tmp);
+        // only the support's rows (around row 0) are read back
+        fft.inverse_rows(&mut acc, |y| wrapped_distance(y, h) <= size / 2, &mut tmp);
         crop_support(&tmp, w, h, size)
             .iter()
             .zip(k)
