@@ -367,7 +367,9 @@ pub(crate) fn estimate_gradients(
         for d in 0..2 {
             spec.copy_from_slice(&ks);
             multiply(&mut spec, &s_spec[d], false);
-            fft.inverse(&mut spec, &mut tmp);
+            // (rows the mask zeroes throughout are not needed: left as they were, finite, and
+            // multiplied by 0)
+            fft.inverse_rows(&mut spec, |y| masked_rows[d][y], &mut tmp);
             for (t, &m) in tmp.iter_mut().zip(mask[d]) {
                 *t *= m;
             }

@@ -56,6 +56,9 @@ struct Work {
     /// `sum_i W_i(p + o_i)` over the single-tap frames (`K^T W K` of a shift is the weight
     /// moved back by the shift), `None` when there are none.
     shift_weight: Option<Vec<f32>>,
+    /// Per frame, the grid rows where `W_i` is not zero throughout (the others need no
+    /// transform: their products with `W_i` are zero).
+    weighted_rows: Vec<Vec<bool>>,
 }
 
 /// Index of the grid pixel `p + (dx, dy)`, circular.
@@ -82,12 +85,18 @@ impl WeightedSystem<'_> {
                 });
             }
         }
+        let weighted_rows = self
+            .w
+            .iter()
+            .map(|w| w.chunks(gw).map(|r| r.iter().any(|&v| v != 0.0)).collect())
+            .collect();
         Work {
             es: fft.new_spectrum(),
             acc: fft.new_spectrum(),
             spec: fft.new_spectrum(),
             tmp: vec![0.0; gw * gh],
             shift_weight,
+            weighted_rows,
         }
     }
 
@@ -99,6 +108,7 @@ impl WeightedSystem<'_> {
             spec,
             tmp,
             shift_weight,
+            weighted_rows,
         } = wk;
         let mut any = false;
         for i in 0..self.b.len() {
@@ -114,11 +124,14 @@ impl WeightedSystem<'_> {
             spec.par_iter_mut()
                 .zip(es.par_iter().zip(k.par_iter()))
                 .for_each(|(s, (&x, &k))| *s = x * k);
-            fft.inverse(spec, tmp);
+            // rows without weight are not transformed either way: left as they were (finite)
+            // and multiplied by 0
+            let rows = &weighted_rows[i];
+            fft.inverse_rows(spec, |y| rows[y], tmp);
             tmp.par_iter_mut()
                 .zip(self.w[i].par_iter())
                 .for_each(|(t, &w)| *t *= w);
-            fft.forward(tmp, spec);
+            fft.forward_rows(tmp, |y| rows[y], spec);
             acc.par_iter_mut()
                 .zip(spec.par_iter().zip(k.par_iter()))
                 .for_each(|(a, (&s, &k))| *a += s * k.conj());
