@@ -111,7 +111,7 @@ impl WeightedSystem<'_> {
             weighted_rows,
         } = wk;
         let mut any = false;
-        for i in 0..self.b.len() {
+        for (i, rows) in weighted_rows.iter().enumerate() {
             if self.shift[i].is_some() {
                 continue;
             }
@@ -126,7 +126,6 @@ impl WeightedSystem<'_> {
                 .for_each(|(s, (&x, &k))| *s = x * k);
             // rows without weight are not transformed either way: left as they were (finite)
             // and multiplied by 0
-            let rows = &weighted_rows[i];
             fft.inverse_rows(spec, |y| rows[y], tmp);
             tmp.par_iter_mut()
                 .zip(self.w[i].par_iter())
