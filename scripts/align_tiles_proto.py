@@ -9,7 +9,9 @@ by its estimate, histogram-matches it to the reference, smooths both by SIGMA, m
 tile's shift by phase correlation and fits (dx, dy, theta) to them (Huber-like reweighting),
 4 rounds; prints the centroid-consistent errors before and after, and writes
 OUT/CASE.tilerot.json (the bitmap/Gauss-Newton shift with the tiles' rotation) for
-`merge --alignment-in`.
+`merge --alignment-in`. With REFIT=1 in the environment the shift is then re-fitted at the
+tiles' rotation (translation-only Gauss-Newton on smoothed, histogram-matched planes, as the
+tool's refinement) and that motion is written instead.
 """
 import json, subprocess, os, sys, numpy as np, cv2
 ROOT=os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
