@@ -177,9 +177,11 @@ fn a_second_sigint_exits_at_once() {
         .spawn()
         .unwrap();
     // late enough that the first signal usually lands in the deblur loop (which looks at
-    // the flag once per outer iteration); the second one must end the process at once
-    // either way
-    std::thread::sleep(Duration::from_millis(2500));
+    // the flag once per outer iteration), early enough that the run is still going: this
+    // bracket's loading, alignment and response take well under 0.5 s and its deblurring
+    // about 1-2 s (2026-12-18; a 2.5 s wait outlasted the whole run once the deblurring got
+    // faster); the second signal must end the process at once either way
+    std::thread::sleep(Duration::from_millis(700));
     assert!(child.try_wait().unwrap().is_none(), "merge finished early");
     let kill = |sig: &str| {
         std::process::Command::new("kill")
