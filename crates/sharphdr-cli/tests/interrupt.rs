@@ -177,10 +177,10 @@ fn a_second_sigint_exits_at_once() {
         .spawn()
         .unwrap();
     // late enough that the first signal usually lands in the deblur loop (which looks at
-    // the flag once per outer iteration), early enough that the run is still going: this
-    // bracket's loading, alignment and response take well under 0.5 s and its deblurring
-    // about 1-2 s (2026-12-18; a 2.5 s wait outlasted the whole run once the deblurring got
-    // faster); the second signal must end the process at once either way
+    // the flag once per outer iteration), early enough that the run is still going: the
+    // whole run takes about 2 s here, nearly all of it deblurring (2026-12-18, release
+    // build; a 2.5 s wait outlasted it once the deblurring got faster); the second signal
+    // must end the process at once either way
     std::thread::sleep(Duration::from_millis(700));
     assert!(child.try_wait().unwrap().is_none(), "merge finished early");
     let kill = |sig: &str| {
