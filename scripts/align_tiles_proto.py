@@ -71,7 +71,8 @@ def tile_refine(ref, mov, t, sigma, T=96, lo=4, hi=251):
         r=(Am@sol-bm).reshape(-1,2); rn=np.hypot(r[:,0],r[:,1])
         wts=wt*np.minimum(1,1.0/np.maximum(rn,1e-9))
     ddx,ddy,dth=sol
-    # compose: frame pos = A(p-c)+c+d; warped(p)=mov at that; the tile shift s means warped(p+s)=ref(p)... sign check via test
+    # the fitted residual motion (small angle) adds to the estimate: checked on the dev
+    # brackets, where it lowers the rotation errors
     return dict(dx=t['dx']+ddx, dy=t['dy']+ddy, theta_deg=t['theta_deg']+np.degrees(dth)), len(pts)
 def shift_refit(ref, mov, t, sigma=3.0, iters=15, lo=3, hi=252, huber=6.0):
     """Translation-only Gauss-Newton at fixed rotation on histogram-matched, smoothed planes
@@ -100,7 +101,7 @@ def shift_refit(ref, mov, t, sigma=3.0, iters=15, lo=3, hi=252, huber=6.0):
         t['dx']+=float(np.clip(dd[0],-1,1)); t['dy']+=float(np.clip(dd[1],-1,1))
         if np.abs(d).max()<5e-3: break
     return t
-def run(case, sigma, sign):
+def run(case, sigma):
     tr=json.load(open(f'{D}/{case}/truth.json'))
     fr=tr['frames']; files=[f'{D}/{case}/{f["file"]}' for f in fr]
     rep=f'{OUT}/{case}.json'
@@ -134,4 +135,4 @@ def run(case, sigma, sign):
     return out
 if __name__=='__main__':
     sigma=float(sys.argv[1]); cases=sys.argv[2:]
-    for c in cases: run(c,sigma,1)
+    for c in cases: run(c,sigma)

@@ -292,6 +292,14 @@ impl Fft2 {
     }
 }
 
+/// Per row of a row-major grid `width` wide, whether any value is non-zero (the rows that
+/// [`Fft2::forward_rows`] of it, or of a product with it, must transform).
+pub fn nonzero_rows(v: &[f32], width: usize) -> Vec<bool> {
+    v.chunks(width.max(1))
+        .map(|r| r.iter().any(|&x| x != 0.0))
+        .collect()
+}
+
 /// The circular distance of row (or column) `y` from 0 on a grid of `n`.
 pub fn wrapped_distance(y: usize, n: usize) -> usize {
     y.min(n - y)

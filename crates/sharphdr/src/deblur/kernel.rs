@@ -9,7 +9,7 @@
 //!   clipped, invalid and padded pixels. Then negatives are clipped, small taps dropped and the
 //!   sum normalised.
 
-use crate::fft::{multiply, wrapped_distance, Fft2, C32};
+use crate::fft::{multiply, nonzero_rows, wrapped_distance, Fft2, C32};
 
 /// A blur kernel: odd `size x size`, non-negative, sums to 1, row-major; the centre tap is
 /// at `(size / 2, size / 2)` and means "no shift".
@@ -352,12 +352,7 @@ pub(crate) fn estimate_gradients(
     }
     let gamma = p.gamma * energy;
     // per direction, the rows where the mask is not zero throughout
-    let masked_rows: [Vec<bool>; 2] = [0, 1].map(|d| {
-        mask[d]
-            .chunks(w)
-            .map(|r| r.iter().any(|&m| m != 0.0))
-            .collect()
-    });
+    let masked_rows: [Vec<bool>; 2] = [0, 1].map(|d| nonzero_rows(mask[d], w));
     let apply = |k: &[f64]| -> Vec<f64> {
         let kf: Vec<f32> = k.iter().map(|&v| v as f32).collect();
         let ks = fft.kernel_spectrum(&kf, size);

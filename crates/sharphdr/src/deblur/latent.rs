@@ -9,7 +9,7 @@
 //!   `mu` is a weak pull to the merge `F` where no frame measures the pixel.
 //! - `landweber_fourier`: the paper's unweighted Tikhonov-Landweber update (section 3.4).
 
-use crate::fft::{multiply, Fft2, C32};
+use crate::fft::{multiply, nonzero_rows, Fft2, C32};
 use rayon::prelude::*;
 
 /// Chunk length for deterministic parallel reductions (fixed, independent of threads).
@@ -85,11 +85,7 @@ impl WeightedSystem<'_> {
                 });
             }
         }
-        let weighted_rows = self
-            .w
-            .iter()
-            .map(|w| w.chunks(gw).map(|r| r.iter().any(|&v| v != 0.0)).collect())
-            .collect();
+        let weighted_rows = self.w.iter().map(|w| nonzero_rows(w, gw)).collect();
         Work {
             es: fft.new_spectrum(),
             acc: fft.new_spectrum(),

@@ -783,22 +783,11 @@ struct Observations {
 /// at invalid pixels and at clipped codes (the high taper uses the largest code over the
 /// channels); elsewhere the noise model's inverse variance times `exposure^2`. They are
 /// normalised so that the mean over the window's image pixels of `sum_i W_i` is 1 (`wnorm`
-/// returns the factor so that other windows can share it when given).
+/// returns the factor so that other windows can share it when given). Written into
+/// `reuse`'s vectors where given (an earlier channel's observations on the same window): the
+/// same values, without fresh pages for every channel of the full-resolution solve (a page
+/// fault per 4 KiB of ten image-sized grids).
 fn observations(
-    input: &DeblurInput,
-    tables: &[[f32; 256]],
-    c: usize,
-    scale: f32,
-    win: &Window,
-    wnorm: Option<f64>,
-) -> (Observations, f64) {
-    observations_into(input, tables, c, scale, win, wnorm, None)
-}
-
-/// [`observations`] written into `reuse`'s vectors where given (an earlier channel's
-/// observations on the same window): the same values, without fresh pages for every channel
-/// of the full-resolution solve (a page fault per 4 KiB of ten image-sized grids).
-fn observations_into(
     input: &DeblurInput,
     tables: &[[f32; 256]],
     c: usize,
@@ -1302,7 +1291,7 @@ fn default_method(
     let ch = params.crop_size.min(h);
     let (cx, cy) = choose_crop(input, &tables, cw, ch);
     let win = Window::around(cx, cy, cw, ch, 2 * r + 2);
-    let (obs, _) = observations(input, &tables, gc, scales[gc], &win, None);
+    let (obs, _) = observations(input, &tables, gc, scales[gc], &win, None, None);
     let inside = win.gather(w, h, 0.0, |_, _| 1.0);
     let crop = CropState {
         fft: Fft2::new(win.gw, win.gh),
@@ -1637,7 +1626,7 @@ fn solve_full(
     let mut spare: Option<Observations> = None;
     for c in order {
         let scale = scales[c];
-        let (obs, _) = observations_into(input, tables, c, scale, &fwin, None, spare.take());
+        let (obs, _) = observations(input, tables, c, scale, &fwin, None, spare.take());
         let (mut omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r, 0.0);
         let fill =
             fwin.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y) / scales[c]);
