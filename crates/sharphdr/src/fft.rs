@@ -13,9 +13,12 @@
 //!   so multiplying spectra is a circular convolution with no shift.
 //!
 //! The rows are real FFTs (`realfft`); the half spectrum is transposed in cache-sized tiles so
-//! that the columns are contiguous, and the columns are complex FFTs (`rustfft`), several per
-//! call. Rows, tiles and columns run in parallel (rayon); every row and column is transformed
-//! independently, so the result does not depend on the number of threads.
+//! that the columns are contiguous, a band of columns at a time, and each band's columns are
+//! complex FFTs (`rustfft`) while the band is still in cache. The inverse transforms the
+//! columns in place, then gathers each row's half spectrum from them, eight rows at a time
+//! (a cache line of each column), for its real inverse FFT. Rows, bands and columns run in
+//! parallel (rayon); every row and column is transformed independently, so the result does
+//! not depend on the number of threads.
 
 use crate::image::Plane;
 use rayon::prelude::*;
@@ -70,47 +73,44 @@ const TILE: usize = 32;
 /// Columns per parallel task of the column transforms.
 const COLS_PER_TASK: usize = 16;
 
-/// Tiled transpose: `dst[c * rows + r] = src[r * cols + c]` for a `rows x cols` row-major
-/// `src`. Parallel over bands of `TILE` destination rows (source columns); inside a band,
-/// 8 x 8 blocks go through registers (one bounds check per block row).
-fn transpose(src: &[C32], dst: &mut [C32], rows: usize, cols: usize) {
+/// One band of a tiled transpose: `out[dc * rows + r] = src[r * cols + c0 + dc]` for the
+/// `out.len() / rows` columns from `c0` of a `rows x cols` row-major `src`; 8 x 8 blocks go
+/// through registers (one bounds check per block row).
+fn transpose_band(src: &[C32], out: &mut [C32], c0: usize, rows: usize, cols: usize) {
     const B: usize = 8;
-    debug_assert_eq!(src.len(), rows * cols);
-    debug_assert_eq!(dst.len(), rows * cols);
-    dst.par_chunks_mut(TILE * rows)
-        .enumerate()
-        .for_each(|(band, out)| {
-            let c0 = band * TILE;
-            let nc = out.len() / rows;
-            let (rb, cb) = (rows / B * B, nc / B * B);
-            for r0 in (0..rb).step_by(B) {
-                for dc0 in (0..cb).step_by(B) {
-                    let mut blk = [[C32::new(0.0, 0.0); B]; B];
-                    for (k, b) in blk.iter_mut().enumerate() {
-                        let o = (r0 + k) * cols + c0 + dc0;
-                        b.copy_from_slice(&src[o..o + B]);
-                    }
-                    let mut t = [[C32::new(0.0, 0.0); B]; B];
-                    for (k, b) in blk.iter().enumerate() {
-                        for (j, &v) in b.iter().enumerate() {
-                            t[j][k] = v;
-                        }
-                    }
-                    for (j, tj) in t.iter().enumerate() {
-                        let o = (dc0 + j) * rows + r0;
-                        out[o..o + B].copy_from_slice(tj);
-                    }
+    let nc = out.len() / rows;
+    let (rb, cb) = (rows / B * B, nc / B * B);
+    for r0 in (0..rb).step_by(B) {
+        for dc0 in (0..cb).step_by(B) {
+            let mut blk = [[C32::new(0.0, 0.0); B]; B];
+            for (k, b) in blk.iter_mut().enumerate() {
+                let o = (r0 + k) * cols + c0 + dc0;
+                b.copy_from_slice(&src[o..o + B]);
+            }
+            let mut t = [[C32::new(0.0, 0.0); B]; B];
+            for (k, b) in blk.iter().enumerate() {
+                for (j, &v) in b.iter().enumerate() {
+                    t[j][k] = v;
                 }
             }
-            // ragged edges
-            for r in 0..rows {
-                let from = if r < rb { cb } else { 0 };
-                for dc in from..nc {
-                    out[dc * rows + r] = src[r * cols + c0 + dc];
-                }
+            for (j, tj) in t.iter().enumerate() {
+                let o = (dc0 + j) * rows + r0;
+                out[o..o + B].copy_from_slice(tj);
             }
-        });
+        }
+    }
+    // ragged edges
+    for r in 0..rows {
+        let from = if r < rb { cb } else { 0 };
+        for dc in from..nc {
+            out[dc * rows + r] = src[r * cols + c0 + dc];
+        }
+    }
 }
+
+/// Rows per parallel task of the inverse transform's row pass: they read the column-major
+/// spectrum a cache line (8 values of a column) at a time.
+const ROWS_PER_TASK: usize = 8;
 
 impl Fft2 {
     /// Plans for a `width x height` grid (both >= 1; use [`next_fast_len`] for speed).
@@ -191,9 +191,19 @@ impl Fft2 {
                     .expect("row fft sizes");
             },
         );
-        transpose(&temp, out, h, wc);
+        // the columns, a band at a time: transposed into `out` (column-major) and
+        // transformed while the band is in cache
+        let plan = &self.col_fwd;
+        out.par_chunks_mut(TILE * h).enumerate().for_each_init(
+            || vec![C32::new(0.0, 0.0); plan.get_inplace_scratch_len()],
+            |scratch, (band, cols)| {
+                transpose_band(&temp, cols, band * TILE, h, wc);
+                if h > 1 {
+                    plan.process_with_scratch(cols, scratch);
+                }
+            },
+        );
         self.give_buffer(temp);
-        self.columns(out, false);
     }
 
     /// Inverse transform of `spec` (destroyed) into `out` (`width * height`, row-major),
@@ -215,32 +225,50 @@ impl Fft2 {
         assert_eq!(spec.len(), h * wc, "Fft2::inverse input length");
         assert_eq!(out.len(), w * h, "Fft2::inverse output length");
         self.columns(spec, true);
-        let mut temp = self.take_buffer();
-        transpose(spec, &mut temp, wc, h);
+        let spec = &*spec;
         let norm = 1.0 / (w as f32 * h as f32);
-        out.par_chunks_mut(w)
-            .zip(temp.par_chunks_mut(wc))
+        // rows, ROWS_PER_TASK at a time: each row's half spectrum gathered from the
+        // column-major spectrum (no transposed copy of it), then a real inverse FFT
+        out.par_chunks_mut(w * ROWS_PER_TASK)
             .enumerate()
             .for_each_init(
-                || self.row_inv.make_scratch_vec(),
-                |scratch, (y, (row, buf))| {
-                    if !wanted(y) {
+                || {
+                    (
+                        vec![C32::new(0.0, 0.0); wc * ROWS_PER_TASK],
+                        self.row_inv.make_scratch_vec(),
+                    )
+                },
+                |(bufs, scratch), (block, rows)| {
+                    let y0 = block * ROWS_PER_TASK;
+                    let n = rows.len() / w;
+                    if !(y0..y0 + n).any(&wanted) {
                         return;
                     }
-                    // a Hermitian spectrum has real DC (and Nyquist) terms; drop rounding residue
-                    buf[0].im = 0.0;
-                    if w % 2 == 0 {
-                        buf[wc - 1].im = 0.0;
+                    for kx in 0..wc {
+                        let col = &spec[kx * h + y0..kx * h + y0 + n];
+                        for (j, &v) in col.iter().enumerate() {
+                            bufs[j * wc + kx] = v;
+                        }
                     }
-                    self.row_inv
-                        .process_with_scratch(buf, row, scratch)
-                        .expect("row ifft sizes");
-                    for v in row.iter_mut() {
-                        *v *= norm;
+                    for (j, (row, buf)) in rows.chunks_mut(w).zip(bufs.chunks_mut(wc)).enumerate() {
+                        if !wanted(y0 + j) {
+                            continue;
+                        }
+                        // a Hermitian spectrum has real DC (and Nyquist) terms; drop rounding
+                        // residue
+                        buf[0].im = 0.0;
+                        if w % 2 == 0 {
+                            buf[wc - 1].im = 0.0;
+                        }
+                        self.row_inv
+                            .process_with_scratch(buf, row, scratch)
+                            .expect("row ifft sizes");
+                        for v in row.iter_mut() {
+                            *v *= norm;
+                        }
                     }
                 },
             );
-        self.give_buffer(temp);
     }
 
     /// Complex FFT of every column (length `height`, contiguous in the column-major
