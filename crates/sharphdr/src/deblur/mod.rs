@@ -811,22 +811,51 @@ fn observations(
             let f = &input.frames[i];
             let e = input.exposures[i];
             let ch = &f.channels[c];
-            win.gather_into(bi, iw, ih, 0.0, |x, y| {
-                input.curve.exposure(c, ch.get(x, y)) / (e as f32 * scale)
-            });
             let e2 = (e * e) as f32;
-            win.gather_into(wi, iw, ih, 0.0, |x, y| {
-                if input.valid[i].get(x, y) == 0 {
-                    return 0.0;
+            let es = e as f32 * scale;
+            // both grids in one pass over the window's rows (slices: no per-pixel bounds
+            // checks or closure calls); the same values as gathering them one by one
+            for v in [&mut *bi, &mut *wi] {
+                if v.len() == len {
+                    v.fill(0.0);
+                } else {
+                    *v = vec![0.0; len];
                 }
-                let zmax = f
-                    .channels
-                    .iter()
-                    .map(|p| p.get(x, y))
-                    .fold(0.0f32, f32::max);
-                let z = ch.get(x, y).round().clamp(0.0, 255.0) as usize;
-                tables[c][z] * taper_high(zmax as f64) as f32 * e2
-            });
+            }
+            let x0 = win.x0.max(0) as usize;
+            let x1 = ((win.x0 + win.gw as isize).min(iw as isize)).max(0) as usize;
+            if x1 <= x0 {
+                return;
+            }
+            let gx0 = (x0 as isize - win.x0) as usize;
+            let valid = input.valid[i].data();
+            for gy in 0..win.gh {
+                let y = win.y0 + gy as isize;
+                if y < 0 || y >= ih as isize {
+                    continue;
+                }
+                let y = y as usize;
+                let row = gy * win.gw + gx0..gy * win.gw + gx0 + (x1 - x0);
+                let src = y * iw + x0..y * iw + x1;
+                let codes = &ch.data()[src.clone()];
+                for (o, &z) in bi[row.clone()].iter_mut().zip(codes) {
+                    *o = input.curve.exposure(c, z) / es;
+                }
+                let planes: Vec<&[f32]> =
+                    f.channels.iter().map(|p| &p.data()[src.clone()]).collect();
+                for (k, (o, (&z, &ok))) in wi[row]
+                    .iter_mut()
+                    .zip(codes.iter().zip(&valid[src.clone()]))
+                    .enumerate()
+                {
+                    if ok == 0 {
+                        continue;
+                    }
+                    let zmax = planes.iter().map(|p| p[k]).fold(0.0f32, f32::max);
+                    let zi = z.round().clamp(0.0, 255.0) as usize;
+                    *o = tables[c][zi] * taper_high(zmax as f64) as f32 * e2;
+                }
+            }
         });
     let norm = wnorm.unwrap_or_else(|| {
         let mut s = 0.0f64;
