@@ -172,6 +172,17 @@ impl Fft2 {
         nonzero: impl Fn(usize) -> bool + Sync,
         out: &mut [C32],
     ) {
+        self.forward_impl(input, nonzero, out, None);
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn forward_impl(
+        &self,
+        input: &[f32],
+        nonzero: impl Fn(usize) -> bool + Sync,
+        out: &mut [C32],
+        extra: Option<(&mut [C32], &(dyn Fn(usize, &mut [C32], &mut [C32]) + Sync))>,
+    ) {
         let (w, h) = (self.width, self.height);
         let wc = w / 2 + 1;
         assert_eq!(input.len(), w * h, "Fft2::forward input length");
@@ -192,18 +203,53 @@ impl Fft2 {
             },
         );
         // the columns, a band at a time: transposed into `out` (column-major) and
-        // transformed while the band is in cache
+        // transformed while the band is in cache (then handed to `post` with the same range
+        // of `extra`)
         let plan = &self.col_fwd;
-        out.par_chunks_mut(TILE * h).enumerate().for_each_init(
-            || vec![C32::new(0.0, 0.0); plan.get_inplace_scratch_len()],
-            |scratch, (band, cols)| {
-                transpose_band(&temp, cols, band * TILE, h, wc);
-                if h > 1 {
-                    plan.process_with_scratch(cols, scratch);
-                }
-            },
-        );
+        let columns = |scratch: &mut Vec<C32>, band: usize, cols: &mut [C32]| {
+            transpose_band(&temp, cols, band * TILE, h, wc);
+            if h > 1 {
+                plan.process_with_scratch(cols, scratch);
+            }
+        };
+        let scratch = || vec![C32::new(0.0, 0.0); plan.get_inplace_scratch_len()];
+        match extra {
+            None => out
+                .par_chunks_mut(TILE * h)
+                .enumerate()
+                .for_each_init(scratch, |sc, (band, cols)| columns(sc, band, cols)),
+            Some((extra, post)) => {
+                assert_eq!(
+                    extra.len(),
+                    out.len(),
+                    "Fft2::forward_rows_then extra length"
+                );
+                out.par_chunks_mut(TILE * h)
+                    .zip(extra.par_chunks_mut(TILE * h))
+                    .enumerate()
+                    .for_each_init(scratch, |sc, (band, (cols, ex))| {
+                        columns(sc, band, cols);
+                        post(band * TILE * h, cols, ex);
+                    })
+            }
+        }
         self.give_buffer(temp);
+    }
+
+    /// [`Fft2::forward_rows`], then `post(offset, band, extra_band)` on each band of the
+    /// spectrum (a run of whole columns, `offset` the spectrum index of its first value) and
+    /// the same range of `extra` (a spectrum-sized buffer), while the band is in cache: a
+    /// point-wise product or accumulation fused into the transform. The same values as the
+    /// transform followed by the same point-wise pass.
+    pub fn forward_rows_then(
+        &self,
+        input: &[f32],
+        nonzero: impl Fn(usize) -> bool + Sync,
+        out: &mut [C32],
+        extra: &mut [C32],
+        post: impl Fn(usize, &mut [C32], &mut [C32]) + Sync,
+    ) {
+        self.forward_impl(input, nonzero, out, Some((extra, &post)));
     }
 
     /// Inverse transform of `spec` (destroyed) into `out` (`width * height`, row-major),
@@ -220,11 +266,35 @@ impl Fft2 {
         wanted: impl Fn(usize) -> bool + Sync,
         out: &mut [f32],
     ) {
+        self.inverse_impl(spec, None, wanted, out)
+    }
+
+    /// [`Fft2::inverse_rows`] of the spectrum that `pre(offset, band)` writes into each band
+    /// of `spec` (a run of whole columns, `offset` the spectrum index of its first value)
+    /// just before the band's column transforms, while it is in cache: a point-wise product
+    /// fused into the transform. The same values as that pass followed by the transform.
+    pub fn inverse_rows_from(
+        &self,
+        spec: &mut [C32],
+        pre: impl Fn(usize, &mut [C32]) + Sync,
+        wanted: impl Fn(usize) -> bool + Sync,
+        out: &mut [f32],
+    ) {
+        self.inverse_impl(spec, Some(&pre), wanted, out)
+    }
+
+    fn inverse_impl(
+        &self,
+        spec: &mut [C32],
+        pre: Option<&(dyn Fn(usize, &mut [C32]) + Sync)>,
+        wanted: impl Fn(usize) -> bool + Sync,
+        out: &mut [f32],
+    ) {
         let (w, h) = (self.width, self.height);
         let wc = w / 2 + 1;
         assert_eq!(spec.len(), h * wc, "Fft2::inverse input length");
         assert_eq!(out.len(), w * h, "Fft2::inverse output length");
-        self.columns(spec, true);
+        self.columns(spec, true, pre);
         let spec = &*spec;
         let norm = 1.0 / (w as f32 * h as f32);
         // rows, ROWS_PER_TASK at a time: each row's half spectrum gathered from the
@@ -273,20 +343,32 @@ impl Fft2 {
 
     /// Complex FFT of every column (length `height`, contiguous in the column-major
     /// spectrum) in place, forward or unnormalised backward.
-    fn columns(&self, spec: &mut [C32], inverse: bool) {
+    /// `pre(offset, chunk)`, where given, runs on each chunk of columns first.
+    fn columns(
+        &self,
+        spec: &mut [C32],
+        inverse: bool,
+        pre: Option<&(dyn Fn(usize, &mut [C32]) + Sync)>,
+    ) {
         let h = self.height;
-        if h == 1 {
-            return;
-        }
         let plan = if inverse {
             &self.col_inv
         } else {
             &self.col_fwd
         };
-        spec.par_chunks_mut(h * COLS_PER_TASK).for_each_init(
-            || vec![C32::new(0.0, 0.0); plan.get_inplace_scratch_len()],
-            |scratch, cols| plan.process_with_scratch(cols, scratch),
-        );
+        spec.par_chunks_mut(h * COLS_PER_TASK)
+            .enumerate()
+            .for_each_init(
+                || vec![C32::new(0.0, 0.0); plan.get_inplace_scratch_len()],
+                |scratch, (i, cols)| {
+                    if let Some(pre) = pre {
+                        pre(i * h * COLS_PER_TASK, cols);
+                    }
+                    if h > 1 {
+                        plan.process_with_scratch(cols, scratch);
+                    }
+                },
+            );
     }
 
     /// The spectrum of a `ksize x ksize` kernel (row-major, odd `ksize`, `ksize <= width` and

@@ -360,20 +360,38 @@ pub(crate) fn estimate_gradients(
         let mut tmp = vec![0.0f32; w * h];
         let mut spec = fft.new_spectrum();
         for d in 0..2 {
-            spec.copy_from_slice(&ks);
-            multiply(&mut spec, &s_spec[d], false);
-            // (rows the mask zeroes throughout are not needed: left as they were, finite, and
-            // multiplied by 0)
-            fft.inverse_rows(&mut spec, |y| masked_rows[d][y], &mut tmp);
+            let sd = &s_spec[d];
+            // spec = K S_d, fused into the inverse transform (rows the mask zeroes throughout
+            // are not needed: left as they were, finite, and multiplied by 0)
+            fft.inverse_rows_from(
+                &mut spec,
+                |o, band| {
+                    let n = band.len();
+                    for (s, (&k, &v)) in band.iter_mut().zip(ks[o..o + n].iter().zip(&sd[o..o + n]))
+                    {
+                        *s = k * v;
+                    }
+                },
+                |y| masked_rows[d][y],
+                &mut tmp,
+            );
             for (t, &m) in tmp.iter_mut().zip(mask[d]) {
                 *t *= m;
             }
-            // rows the mask zeroes entirely transform to zero
-            fft.forward_rows(&tmp, |y| masked_rows[d][y], &mut spec);
-            multiply(&mut spec, &s_spec[d], true);
-            for (a, s) in acc.iter_mut().zip(&spec) {
-                *a += s;
-            }
+            // rows the mask zeroes entirely transform to zero; acc += conj(S_d) times the
+            // transform, fused into it
+            fft.forward_rows_then(
+                &tmp,
+                |y| masked_rows[d][y],
+                &mut spec,
+                &mut acc,
+                |o, band, acc| {
+                    let n = band.len();
+                    for (a, (&s, &v)) in acc.iter_mut().zip(band.iter().zip(&sd[o..o + n])) {
+                        *a += s * v.conj();
+                    }
+                },
+            );
         }
         // only the support's rows (around row 0) are read back
         fft.inverse_rows(&mut acc, |y| wrapped_distance(y, h) <= size / 2, &mut tmp);

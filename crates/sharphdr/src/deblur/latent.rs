@@ -117,19 +117,36 @@ impl WeightedSystem<'_> {
                 any = true;
             }
             let k = self.k[i];
-            spec.par_iter_mut()
-                .zip(es.par_iter().zip(k.par_iter()))
-                .for_each(|(s, (&x, &k))| *s = x * k);
+            let es = &*es;
             // rows without weight are not transformed either way: left as they were (finite)
-            // and multiplied by 0
-            fft.inverse_rows(spec, |y| rows[y], tmp);
+            // and multiplied by 0; the spectra's products are fused into the transforms
+            fft.inverse_rows_from(
+                spec,
+                |o, band| {
+                    let n = band.len();
+                    for (s, (&x, &k)) in band.iter_mut().zip(es[o..o + n].iter().zip(&k[o..o + n]))
+                    {
+                        *s = x * k;
+                    }
+                },
+                |y| rows[y],
+                tmp,
+            );
             tmp.par_iter_mut()
                 .zip(self.w[i].par_iter())
                 .for_each(|(t, &w)| *t *= w);
-            fft.forward_rows(tmp, |y| rows[y], spec);
-            acc.par_iter_mut()
-                .zip(spec.par_iter().zip(k.par_iter()))
-                .for_each(|(a, (&s, &k))| *a += s * k.conj());
+            fft.forward_rows_then(
+                tmp,
+                |y| rows[y],
+                spec,
+                acc,
+                |o, band, acc| {
+                    let n = band.len();
+                    for (a, (&s, &k)) in acc.iter_mut().zip(band.iter().zip(&k[o..o + n])) {
+                        *a += s * k.conj();
+                    }
+                },
+            );
         }
         if any {
             fft.inverse(acc, out);
