@@ -108,6 +108,13 @@ fn transpose_band(src: &[C32], out: &mut [C32], c0: usize, rows: usize, cols: us
     }
 }
 
+/// A point-wise pass run on a band of spectrum columns before its column transforms:
+/// `(offset of the band in the spectrum, band)`.
+type BandPre<'a> = dyn Fn(usize, &mut [C32]) + Sync + 'a;
+/// A point-wise pass run on a band of spectrum columns after its column transforms, with the
+/// same range of a second spectrum-sized buffer: `(offset, band, other)`.
+type BandPost<'a> = dyn Fn(usize, &mut [C32], &mut [C32]) + Sync + 'a;
+
 /// Rows per parallel task of the inverse transform's row pass: they read the column-major
 /// spectrum a cache line (8 values of a column) at a time.
 const ROWS_PER_TASK: usize = 8;
@@ -175,13 +182,12 @@ impl Fft2 {
         self.forward_impl(input, nonzero, out, None);
     }
 
-    #[allow(clippy::type_complexity)]
     fn forward_impl(
         &self,
         input: &[f32],
         nonzero: impl Fn(usize) -> bool + Sync,
         out: &mut [C32],
-        extra: Option<(&mut [C32], &(dyn Fn(usize, &mut [C32], &mut [C32]) + Sync))>,
+        extra: Option<(&mut [C32], &BandPost<'_>)>,
     ) {
         let (w, h) = (self.width, self.height);
         let wc = w / 2 + 1;
@@ -286,7 +292,7 @@ impl Fft2 {
     fn inverse_impl(
         &self,
         spec: &mut [C32],
-        pre: Option<&(dyn Fn(usize, &mut [C32]) + Sync)>,
+        pre: Option<&BandPre<'_>>,
         wanted: impl Fn(usize) -> bool + Sync,
         out: &mut [f32],
     ) {
@@ -344,12 +350,7 @@ impl Fft2 {
     /// Complex FFT of every column (length `height`, contiguous in the column-major
     /// spectrum) in place, forward or unnormalised backward.
     /// `pre(offset, chunk)`, where given, runs on each chunk of columns first.
-    fn columns(
-        &self,
-        spec: &mut [C32],
-        inverse: bool,
-        pre: Option<&(dyn Fn(usize, &mut [C32]) + Sync)>,
-    ) {
+    fn columns(&self, spec: &mut [C32], inverse: bool, pre: Option<&BandPre<'_>>) {
         let h = self.height;
         let plan = if inverse {
             &self.col_inv
