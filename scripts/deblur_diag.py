@@ -2,12 +2,16 @@
 """Deblurring diagnostics on evaluation cases: score and kernel NCC against the truth.
 
   python3 scripts/deblur_diag.py CASE_DIR... [--bin target/release/sharphdr] [--extra "--method default"]
-                                [--truth-align]
+                                [--truth-align] [--search 8]
 
 For each case runs `sharphdr merge` twice (--no-deblur and with EXTRA), scores both with
 ../shared/eval/score.py and prints, per frame, the normalised cross-correlation (after the best
 integer shift) of the estimated kernel with the true one. With --truth-align both runs get the
-case's true motion (truth.json) through --alignment-in instead of estimating it.
+case's true motion (truth.json) through --alignment-in instead of estimating it. --search N
+also scores each result with score.py's integer-shift search widened from its +-4 px to +-N
+and prints that score and both shifts: a deblurred result's geometry is defined only up to
+its kernels' position (several pixels on the Levin cases), and a result one pixel past the
++-4 search loses ~2 dB for geometry alone (memorial-levin5, 2026-12-18).
 """
 import argparse, json, os, subprocess, sys, tempfile, time
 import numpy as np
@@ -25,7 +29,7 @@ def ncc(a, b):
     return float(c.max() / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-300))
 
 
-def run(case, binary, extra, tag, truth_align=False):
+def run(case, binary, extra, tag, truth_align=False, search=None):
     truth = json.load(open(os.path.join(case, "truth.json")))
     files = [os.path.join(case, f["file"]) for f in truth["frames"]]
     times = open(os.path.join(case, "times.txt")).read().strip()
@@ -50,7 +54,11 @@ def run(case, binary, extra, tag, truth_align=False):
     if p.returncode != 0:
         print(tag, "FAILED", p.stderr[-500:]); return None
     gt = hdrio.read_hdr(os.path.join(case, truth["gt"]))
-    s = score.score(hdrio.read_hdr(res), gt, lum_range=score.measurable_range(truth))
+    img = hdrio.read_hdr(res)
+    s = score.score(img, gt, lum_range=score.measurable_range(truth))
+    if search:
+        w = score.score(img, gt, lum_range=score.measurable_range(truth), search=search)
+        s["wide"] = f"+-{search}: psnr {w['psnr_mu']:.2f} ssim {w['ssim_mu']:.3f} shift {w['shift']} (+-4: {s['shift']})"
     ks = []
     kj = os.path.join(out, "k", "kernels.json")
     if os.path.exists(kj):
@@ -73,18 +81,19 @@ def main():
     ap.add_argument("--extra", default="--method default")
     ap.add_argument("--no-base", action="store_true")
     ap.add_argument("--truth-align", action="store_true")
+    ap.add_argument("--search", type=int, default=None)
     a = ap.parse_args()
     for case in a.cases:
         name = os.path.basename(case.rstrip("/"))
         if not a.no_base:
-            b = run(case, a.bin, ["--no-deblur"], "base", a.truth_align)
+            b = run(case, a.bin, ["--no-deblur"], "base", a.truth_align, a.search)
             if b:
-                print(f"{name:28s} nodeblur psnr {b[0]['psnr_mu']:.2f} ssim {b[0]['ssim_mu']:.3f} log2 {b[0]['log2_rmse']:.3f} curve {b[0]['curve']:.4f} {b[1]:.1f}s")
-        r = run(case, a.bin, a.extra.split(), "deblur", a.truth_align)
+                print(f"{name:28s} nodeblur psnr {b[0]['psnr_mu']:.2f} ssim {b[0]['ssim_mu']:.3f} log2 {b[0]['log2_rmse']:.3f} curve {b[0]['curve']:.4f} {b[1]:.1f}s {b[0].get('wide', '')}")
+        r = run(case, a.bin, a.extra.split(), "deblur", a.truth_align, a.search)
         if r:
             s, dt, ks, out = r
             kt = " ".join(f"{n:.2f}/{sz}" for n, sz in ks)
-            print(f"{name:28s} deblur   lfc {s['lfc']} clfc {s['clfc']} psnr {s['psnr_mu']:.2f} ssim {s['ssim_mu']:.3f} log2 {s['log2_rmse']:.3f} curve {s['curve']:.4f} {dt:.1f}s  ncc {kt}  ({out})", flush=True)
+            print(f"{name:28s} deblur   lfc {s['lfc']} clfc {s['clfc']} psnr {s['psnr_mu']:.2f} ssim {s['ssim_mu']:.3f} log2 {s['log2_rmse']:.3f} curve {s['curve']:.4f} {dt:.1f}s  ncc {kt}  ({out}) {s.get('wide', '')}", flush=True)
 
 
 if __name__ == "__main__":
