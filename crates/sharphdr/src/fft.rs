@@ -470,13 +470,14 @@ pub fn convolve_naive(img: &Plane<f32>, kernel: &[f32], ksize: usize) -> Plane<f
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     /// The row-restricted transforms give the full transforms' values: the forward one of an
     /// input that is zero outside the given rows (up to the sign of zeros), the inverse one on
     /// the rows asked for (bit for bit), on even and odd grids, with the kernels' wrapped rows.
     #[test]
     fn row_restricted_transforms_match_the_full_ones() {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
         for (w, h, r) in [
             (48usize, 40usize, 3usize),
             (45, 27, 7),
@@ -516,7 +517,70 @@ mod tests {
             }
         }
     }
-    use rand_chacha::ChaCha8Rng;
+
+    /// The fused point-wise passes give the values of the pass and the transform run apart:
+    /// `inverse_rows_from` of `pre` = `pre` over the whole spectrum, then `inverse`;
+    /// `forward_rows_then` of `post` = `forward`, then `post` over the whole spectrum.
+    #[test]
+    fn fused_passes_match_the_separate_ones() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for (w, h) in [(48usize, 40usize), (45, 27), (30, 9)] {
+            let fft = Fft2::new(w, h);
+            let mut spec_of = |_: ()| -> Vec<C32> {
+                let x: Vec<f32> = (0..w * h).map(|_| rng.gen_range(-1.0..1.0)).collect();
+                let mut s = fft.new_spectrum();
+                fft.forward(&x, &mut s);
+                s
+            };
+            let (a, b) = (spec_of(()), spec_of(()));
+            // inverse of a * b
+            let mut ab: Vec<C32> = a.iter().zip(&b).map(|(x, y)| x * y).collect();
+            let mut want = vec![0.0f32; w * h];
+            fft.inverse(&mut ab, &mut want);
+            let mut scratch = fft.new_spectrum();
+            let mut got = vec![0.0f32; w * h];
+            fft.inverse_rows_from(
+                &mut scratch,
+                |o, band| {
+                    for (j, s) in band.iter_mut().enumerate() {
+                        *s = a[o + j] * b[o + j];
+                    }
+                },
+                |_| true,
+                &mut got,
+            );
+            assert!(
+                want.iter()
+                    .zip(&got)
+                    .all(|(x, y)| x.to_bits() == y.to_bits()),
+                "{w}x{h} inverse_rows_from"
+            );
+            // acc + forward(x) * conj(b)
+            let x: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 11) as f32 - 5.0).collect();
+            let mut fx = fft.new_spectrum();
+            fft.forward(&x, &mut fx);
+            let want: Vec<C32> = a
+                .iter()
+                .zip(fx.iter().zip(&b))
+                .map(|(&c, (&s, &k))| c + s * k.conj())
+                .collect();
+            let mut acc = a.clone();
+            let mut out = fft.new_spectrum();
+            fft.forward_rows_then(
+                &x,
+                |_| true,
+                &mut out,
+                &mut acc,
+                |o, band, acc| {
+                    for (j, (c, &s)) in acc.iter_mut().zip(band.iter()).enumerate() {
+                        *c += s * b[o + j].conj();
+                    }
+                },
+            );
+            assert_eq!(out, fx, "{w}x{h} forward_rows_then transform");
+            assert_eq!(acc, want, "{w}x{h} forward_rows_then pass");
+        }
+    }
 
     #[test]
     fn fast_len() {

@@ -707,25 +707,9 @@ impl Window {
         outside: f32,
         f: impl Fn(usize, usize) -> f32,
     ) -> Vec<f32> {
-        let mut v = Vec::new();
-        self.gather_into(&mut v, iw, ih, outside, f);
-        v
-    }
-    /// [`Window::gather`] into `v` (resized to the grid; its old values are overwritten).
-    fn gather_into(
-        &self,
-        v: &mut Vec<f32>,
-        iw: usize,
-        ih: usize,
-        outside: f32,
-        f: impl Fn(usize, usize) -> f32,
-    ) {
-        if v.len() == self.gw * self.gh {
-            v.fill(outside);
-        } else {
-            *v = vec![outside; self.gw * self.gh];
-        }
+        let mut v = vec![outside; self.gw * self.gh];
         self.for_each_inside(iw, ih, |i, x, y| v[i] = f(x, y));
+        v
     }
     /// Calls `f(grid index, x, y)` for every grid pixel inside the `iw x ih` image.
     fn for_each_inside(&self, iw: usize, ih: usize, mut f: impl FnMut(usize, usize, usize)) {
@@ -800,7 +784,7 @@ fn observations(
     let n = input.frames.len();
     let len = win.gw * win.gh;
     let (mut b, mut w) = match reuse {
-        Some(o) if o.b.len() == n && o.b.iter().chain(&o.w).all(|v| v.len() == len) => (o.b, o.w),
+        Some(o) if o.b.len() == n => (o.b, o.w),
         _ => (vec![Vec::new(); n], vec![Vec::new(); n]),
     };
     // frames in parallel (each gather is independent; the same values for any thread count)
@@ -816,11 +800,8 @@ fn observations(
             // both grids in one pass over the window's rows (slices: no per-pixel bounds
             // checks or closure calls); the same values as gathering them one by one
             for v in [&mut *bi, &mut *wi] {
-                if v.len() == len {
-                    v.fill(0.0);
-                } else {
-                    *v = vec![0.0; len];
-                }
+                v.clear();
+                v.resize(len, 0.0);
             }
             let x0 = win.x0.max(0) as usize;
             let x1 = ((win.x0 + win.gw as isize).min(iw as isize)).max(0) as usize;
