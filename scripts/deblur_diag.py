@@ -2,7 +2,7 @@
 """Deblurring diagnostics on evaluation cases: score and kernel NCC against the truth.
 
   python3 scripts/deblur_diag.py CASE_DIR... [--bin target/release/sharphdr] [--extra "--method default"]
-                                [--truth-align] [--search 8]
+                                [--truth-align] [--search 8] [--nonblind]
 
 For each case runs `sharphdr merge` twice (--no-deblur and with EXTRA), scores both with
 ../shared/eval/score.py and prints, per frame, the normalised cross-correlation (after the best
@@ -11,7 +11,9 @@ case's true motion (truth.json) through --alignment-in instead of estimating it.
 also scores each result with score.py's integer-shift search widened from its +-4 px to +-N
 and prints that score and both shifts: a deblurred result's geometry is defined only up to
 its kernels' position (several pixels on the Levin cases), and a result one pixel past the
-+-4 search loses ~2 dB for geometry alone (memorial-levin5, 2026-12-18).
++-4 search loses ~2 dB for geometry alone (memorial-levin5, 2026-12-18). --nonblind hands the
+deblurred run the case's true kernels (--kernels-in) and true motion (implies --truth-align):
+the ceiling of the solve, to set beside ../shared/eval's oracle, which is handed the same.
 """
 import argparse, json, os, subprocess, sys, tempfile, time
 import numpy as np
@@ -29,7 +31,20 @@ def ncc(a, b):
     return float(c.max() / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-300))
 
 
-def run(case, binary, extra, tag, truth_align=False, search=None):
+def true_kernels(truth, path):
+    """Writes the case's true kernels, short to long, centred in one odd size, as --kernels does."""
+    order = np.argsort([f["time"] for f in truth["frames"]])
+    ks = [np.array(truth["frames"][j]["kernel"], float) for j in order]
+    n = max(k.shape[0] for k in ks) | 1
+    out = []
+    for j, k in enumerate(ks):
+        o = (n - k.shape[0]) // 2
+        big = np.zeros((n, n)); big[o:o + k.shape[0], o:o + k.shape[1]] = k
+        out.append({"frame": j, "size": n, "taps": big.ravel().tolist()})
+    json.dump({"kernels": out}, open(path, "w"))
+
+
+def run(case, binary, extra, tag, truth_align=False, search=None, nonblind=False):
     truth = json.load(open(os.path.join(case, "truth.json")))
     files = [os.path.join(case, f["file"]) for f in truth["frames"]]
     times = open(os.path.join(case, "times.txt")).read().strip()
@@ -46,6 +61,10 @@ def run(case, binary, extra, tag, truth_align=False, search=None):
                   open(al, "w"))
         cmd += ["--alignment-in", al]
     cmd += extra
+    if nonblind:
+        kin = os.path.join(out, "true-kernels.json")
+        true_kernels(truth, kin)
+        cmd += ["--kernels-in", kin]
     if "--no-deblur" not in extra:
         cmd += ["--kernels", os.path.join(out, "k")]
     t0 = time.perf_counter()
@@ -82,14 +101,17 @@ def main():
     ap.add_argument("--no-base", action="store_true")
     ap.add_argument("--truth-align", action="store_true")
     ap.add_argument("--search", type=int, default=None)
+    ap.add_argument("--nonblind", action="store_true")
     a = ap.parse_args()
+    if a.nonblind:
+        a.truth_align = True
     for case in a.cases:
         name = os.path.basename(case.rstrip("/"))
         if not a.no_base:
             b = run(case, a.bin, ["--no-deblur"], "base", a.truth_align, a.search)
             if b:
                 print(f"{name:28s} nodeblur psnr {b[0]['psnr_mu']:.2f} ssim {b[0]['ssim_mu']:.3f} log2 {b[0]['log2_rmse']:.3f} curve {b[0]['curve']:.4f} {b[1]:.1f}s {b[0].get('wide', '')}")
-        r = run(case, a.bin, a.extra.split(), "deblur", a.truth_align, a.search)
+        r = run(case, a.bin, a.extra.split(), "deblur", a.truth_align, a.search, a.nonblind)
         if r:
             s, dt, ks, out = r
             kt = " ".join(f"{n:.2f}/{sz}" for n, sz in ks)

@@ -90,6 +90,13 @@ pub struct Args {
     /// kernels.json (raw values, size, centroid).
     #[arg(long)]
     pub kernels: Option<PathBuf>,
+    /// Non-blind deconvolution: use these kernels instead of estimating them (a kernels.json
+    /// as --kernels writes it: one entry per frame, short to long exposure, each with "size"
+    /// (odd) and "taps" (size x size, row-major, non-negative; normalised to sum 1)). The
+    /// final full-resolution solve of the default method runs with them; the response is not
+    /// re-fitted and the guard against a straying result does not apply.
+    #[arg(long = "kernels-in", value_name = "FILE")]
+    pub kernels_in: Option<PathBuf>,
     /// Memory budget: a bracket whose estimated peak exceeds it is refused before decoding
     /// its pixels, with the estimate; within it, frames are kept compact and merged strip by
     /// strip. Bytes with an optional suffix K, M, G, T (powers of 1024, "iB"/"B" optional).
@@ -162,6 +169,73 @@ fn check_ext(path: &Path, allowed: &[&str], what: &str) -> Result<(), Failure> {
         }
     }
     Ok(())
+}
+
+/// Reads `--kernels-in` (see [`Args::kernels_in`]): a kernels.json with one kernel per frame,
+/// in the bracket's sorted order (short to long; an entry's "frame" field, where present,
+/// gives its place).
+fn read_kernels(p: &Path, n: usize) -> Result<Vec<sharphdr::deblur::Kernel>, Failure> {
+    use sharphdr::deblur::Kernel;
+    let bad = |msg: String| Failure::from(sharphdr::Error::input(p, msg));
+    let text = std::fs::read_to_string(p).map_err(|e| Failure::from(sharphdr::Error::io(p, e)))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| bad(format!("not valid JSON ({e})")))?;
+    let Some(items) = v.get("kernels").and_then(|k| k.as_array()) else {
+        return Err(bad(
+            "expected an object with a \"kernels\" array (as --kernels writes it)".into(),
+        ));
+    };
+    if items.len() != n {
+        return Err(bad(format!(
+            "{} kernels for {n} images (expected one per image, short to long exposure)",
+            items.len()
+        )));
+    }
+    let mut out: Vec<Option<Kernel>> = vec![None; n];
+    for (j, item) in items.iter().enumerate() {
+        let slot = match item.get("frame") {
+            None => j,
+            Some(f) => match f.as_u64() {
+                Some(i) if (i as usize) < n => i as usize,
+                _ => return Err(bad(format!("kernel {j}: \"frame\" must be 0..{}", n - 1))),
+            },
+        };
+        let size = item
+            .get("size")
+            .and_then(|s| s.as_u64())
+            .filter(|&s| s % 2 == 1 && s <= 101)
+            .ok_or_else(|| bad(format!("kernel {j}: expected an odd \"size\" 1..=101")))?
+            as usize;
+        let taps: Vec<f32> = item
+            .get("taps")
+            .and_then(|t| t.as_array())
+            .ok_or_else(|| bad(format!("kernel {j}: expected a \"taps\" array")))?
+            .iter()
+            .map(|t| t.as_f64().filter(|v| v.is_finite() && *v >= 0.0))
+            .collect::<Option<Vec<f64>>>()
+            .ok_or_else(|| bad(format!("kernel {j}: taps must be finite numbers >= 0")))?
+            .into_iter()
+            .map(|v| v as f32)
+            .collect();
+        if taps.len() != size * size {
+            return Err(bad(format!(
+                "kernel {j}: {} taps (expected size x size = {})",
+                taps.len(),
+                size * size
+            )));
+        }
+        if taps.iter().map(|&t| t as f64).sum::<f64>() <= 0.0 {
+            return Err(bad(format!("kernel {j}: the taps sum to 0")));
+        }
+        if out[slot].is_some() {
+            return Err(bad(format!("kernel {j}: frame {slot} given twice")));
+        }
+        out[slot] = Some(Kernel::from_taps(size, taps));
+    }
+    Ok(out
+        .into_iter()
+        .map(|k| k.expect("every slot filled: n entries, no repeats"))
+        .collect())
 }
 
 /// Reads `--alignment-in` (see [`Args::alignment_in`]) into one motion per frame in the
@@ -321,6 +395,20 @@ pub fn run(a: Args) -> Result<(), Failure> {
     if let Some(k) = a.kernel_size {
         settings.deblur.kernel_size = k;
     }
+    if a.kernels_in.is_some() {
+        if !settings.stages.deblur {
+            return Err(usage(
+                "--kernels-in and --no-deblur exclude each other (the given kernels are used by \
+                 the deblurring's solve)"
+                    .to_string(),
+            ));
+        }
+        if settings.deblur.method != sharphdr::deblur::Method::Default {
+            return Err(usage(
+                "--kernels-in works with --method default only".to_string(),
+            ));
+        }
+    }
     // checked even when deblurring is off: a bad value in a parameter file is a usage error
     settings
         .deblur
@@ -406,12 +494,17 @@ pub fn run(a: Args) -> Result<(), Failure> {
         Some(p) => Some(read_alignment(p, &bracket)?),
         None => None,
     };
+    let kernels_in = match &a.kernels_in {
+        Some(p) => Some(read_kernels(p, bracket.frames().len())?),
+        None => None,
+    };
     let params = Params {
         reference,
         no_align: !settings.stages.align,
         alignment_in,
         response_in,
         deblur,
+        kernels_in,
         align: settings.align.clone(),
         response: settings.response.clone(),
         max_memory: Some(max_memory),
@@ -552,6 +645,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
                     "response_change_stops": rec.response_change,
                     "crop_low_frequency_change_stops": rec.crop_low_frequency_change,
                     "kernel_centroids": rec.kernels.iter().map(|k| k.centroid()).collect::<Vec<_>>(),
+                    "kernels_in": a.kernels_in.as_ref().map(|p| p.display().to_string()),
                 })
             },
         });

@@ -282,3 +282,100 @@ fn alignment_in_reuses_a_report_in_any_frame_order() {
     ]);
     assert_eq!(o.status.code(), Some(2));
 }
+
+/// `kernels.json` text for `--kernels-in`: one `size x size` kernel per frame, short to long;
+/// `blur` frames get a box of the full size, the others the delta.
+fn kernels_json(size: usize, blur: &[bool]) -> String {
+    let entries: Vec<String> = blur
+        .iter()
+        .enumerate()
+        .map(|(j, &b)| {
+            let taps: Vec<String> = (0..size * size)
+                .map(|t| {
+                    if b {
+                        "1".to_string()
+                    } else if t == (size / 2) * size + size / 2 {
+                        "1".to_string()
+                    } else {
+                        "0".to_string()
+                    }
+                })
+                .collect();
+            format!(
+                r#"{{"frame": {j}, "size": {size}, "taps": [{}]}}"#,
+                taps.join(",")
+            )
+        })
+        .collect();
+    format!(r#"{{"kernels": [{}]}}"#, entries.join(","))
+}
+
+#[test]
+fn kernels_in_runs_the_non_blind_solve() {
+    let d = tempfile::tempdir().unwrap();
+    let f = write_bracket(d.path(), &[0.25, 1.0, 4.0], 64, 48);
+    let merge = |out: &Path, extra: &[&str]| -> Output {
+        let mut a = vec![
+            "merge",
+            s(&f[0]),
+            s(&f[1]),
+            s(&f[2]),
+            "--times",
+            "1/4,1,4",
+            "-o",
+            s(out),
+        ];
+        a.extend_from_slice(extra);
+        run(&a)
+    };
+    // every kernel the delta: the classic merge, bit for bit
+    let deltas = d.path().join("deltas.json");
+    std::fs::write(&deltas, kernels_json(3, &[false, false, false])).unwrap();
+    let (a, b) = (d.path().join("a.pfm"), d.path().join("b.pfm"));
+    let o = merge(&a, &["--kernels-in", s(&deltas)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = merge(&b, &["--no-deblur"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    // a blurred longest frame: the solve runs, the report names the kernels and rejects nothing
+    let boxed = d.path().join("box.json");
+    std::fs::write(&boxed, kernels_json(3, &[false, false, true])).unwrap();
+    let (c, rep) = (d.path().join("c.pfm"), d.path().join("c.json"));
+    let o = merge(&c, &["--kernels-in", s(&boxed), "--report", s(&rep)]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_ne!(std::fs::read(&c).unwrap(), std::fs::read(&b).unwrap());
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&rep).unwrap()).unwrap();
+    assert_eq!(r["deblur"]["kernels_in"], s(&boxed));
+    assert_eq!(r["deblur"]["rejected"], false);
+    assert_eq!(r["deblur"]["kernel_centroids"][2][0], 1.0);
+    // the wrong count, or a bad size: exit 1, the file named, nothing written
+    let e = d.path().join("e.pfm");
+    for (text, says) in [
+        (kernels_json(3, &[false, false]), "2 kernels for 3 images"),
+        (
+            kernels_json(3, &[false, false, false]).replacen("\"size\": 3", "\"size\": 4", 1),
+            "expected an odd \"size\"",
+        ),
+        (
+            kernels_json(3, &[false, false, false]).replacen("[0,", "[-1,", 1),
+            "taps must be finite numbers >= 0",
+        ),
+    ] {
+        let bad = d.path().join("bad.json");
+        std::fs::write(&bad, text).unwrap();
+        let o = merge(&e, &["--kernels-in", s(&bad)]);
+        assert_eq!(o.status.code(), Some(1));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("bad.json") && err.contains(says), "{err}");
+        assert!(!e.exists());
+    }
+    // with --no-deblur or the paper method: usage errors
+    for extra in [["--no-deblur", ""], ["--method", "paper"]] {
+        let extra: Vec<&str> = extra.iter().copied().filter(|x| !x.is_empty()).collect();
+        let mut args = vec!["--kernels-in", s(&deltas)];
+        args.extend(extra);
+        let o = merge(&e, &args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}");
+        assert!(!e.exists());
+    }
+}

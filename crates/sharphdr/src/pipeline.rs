@@ -27,6 +27,12 @@ pub struct Params {
     pub response_in: Option<ResponseCurve>,
     /// Run the joint deblurring after the merge (`None`: the classic result).
     pub deblur: Option<DeblurParams>,
+    /// Given kernels, one per frame in sorted order (short to long), for a non-blind
+    /// deconvolution: with `deblur` set, its kernel estimation is skipped and its final
+    /// full-resolution solve ([`deblur::deconvolve`]) runs with these; the response is not
+    /// re-fitted and no guard applies (the kernels are the caller's). Ignored without
+    /// `deblur`.
+    pub kernels_in: Option<Vec<Kernel>>,
     /// Memory budget in bytes (`None`, the default: unlimited). A bracket whose estimated
     /// peak ([`memory_need`]) exceeds it is refused before any stage runs; within it,
     /// alignment runs as many frames at once as fit. The command line's `--max-memory`.
@@ -321,7 +327,10 @@ pub fn reconstruct_with(
                 reference,
                 cancel: Some(cancel),
             };
-            let out = deblur::deblur(&input, dp, progress)?;
+            let out = match &params.kernels_in {
+                Some(given) => deblur::deblur_given(&input, given, dp, progress)?,
+                None => deblur::deblur(&input, dp, progress)?,
+            };
             timings.push(("deblur", t0.elapsed().as_secs_f64() * 1e3));
             deblur_check = Some((out.low_frequency_change, out.rejected));
             response_change = Some(out.response_change);

@@ -480,6 +480,58 @@ pub fn deblur(
     Ok(out)
 }
 
+/// Non-blind [`deblur`]: the sharp radiance given one kernel per frame (short to long), by
+/// [`deconvolve`] (the default method's final solve); the kernels are returned as given, the
+/// curve unchanged, no iterations. The low-frequency change from the merge is measured and
+/// reported but nothing is rejected: the kernels are the caller's. Emits the same events as
+/// [`deblur`] (one step).
+pub fn deblur_given(
+    input: &DeblurInput,
+    kernels: &[Kernel],
+    params: &DeblurParams,
+    progress: &mut dyn FnMut(Event),
+) -> Result<DeblurOutput> {
+    let t0 = Instant::now();
+    progress(Event::Start {
+        stage: Stage::Deblur,
+        total: 1,
+    });
+    // every kernel the delta: nothing to deconvolve, the merge as it is (as the default
+    // method does; the solve's prior would only smooth it)
+    let radiance = if kernels.iter().all(Kernel::is_delta) {
+        if kernels.len() != input.frames.len() {
+            return Err(Error::InvalidParameter(format!(
+                "{} kernels for {} frames (expected one per frame)",
+                kernels.len(),
+                input.frames.len()
+            )));
+        }
+        input.initial.clone()
+    } else {
+        deconvolve(input, kernels, params)?
+    };
+    let low_frequency_change = low_frequency_change(input.initial, &radiance);
+    progress(Event::Advance {
+        stage: Stage::Deblur,
+        done: 1,
+    });
+    progress(Event::Finish {
+        stage: Stage::Deblur,
+        ms: t0.elapsed().as_secs_f64() * 1e3,
+    });
+    Ok(DeblurOutput {
+        radiance,
+        kernels: kernels.to_vec(),
+        curve: input.curve.clone(),
+        response_change: 0.0,
+        iterations: Vec::new(),
+        low_frequency_change,
+        crop_low_frequency_change: f64::NAN,
+        rejected: false,
+        rejected_early: false,
+    })
+}
+
 fn check_input(input: &DeblurInput) -> Result<()> {
     let n = input.frames.len();
     let bad = |m: String| Err(Error::InvalidParameter(m));
