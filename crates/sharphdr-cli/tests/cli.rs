@@ -292,13 +292,8 @@ fn kernels_json(size: usize, blur: &[bool]) -> String {
         .map(|(j, &b)| {
             let taps: Vec<String> = (0..size * size)
                 .map(|t| {
-                    if b {
-                        "1".to_string()
-                    } else if t == (size / 2) * size + size / 2 {
-                        "1".to_string()
-                    } else {
-                        "0".to_string()
-                    }
+                    let on = b || t == (size / 2) * size + size / 2;
+                    (if on { "1" } else { "0" }).to_string()
                 })
                 .collect();
             format!(
