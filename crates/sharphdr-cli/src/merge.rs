@@ -638,7 +638,12 @@ pub fn run(a: Args) -> Result<(), Failure> {
             "deblur": if !settings.stages.deblur { serde_json::Value::Null } else {
                 serde_json::json!({
                     "method": format!("{:?}", settings.deblur.method).to_lowercase(),
-                    "kernel_size": kernel_size,
+                    // given kernels keep their own size
+                    "kernel_size": if a.kernels_in.is_some() {
+                        rec.kernels.iter().map(|k| k.size()).max().unwrap_or(kernel_size)
+                    } else {
+                        kernel_size
+                    },
                     "iterations": rec.iterations,
                     "low_frequency_change_stops": rec.deblur_check.map(|c| c.0),
                     "rejected": rec.deblur_check.map(|c| c.1),

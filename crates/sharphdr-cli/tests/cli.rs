@@ -343,6 +343,7 @@ fn kernels_in_runs_the_non_blind_solve() {
     assert_eq!(r["deblur"]["kernels_in"], s(&boxed));
     assert_eq!(r["deblur"]["rejected"], false);
     assert_eq!(r["deblur"]["kernel_centroids"][2][0], 1.0);
+    assert_eq!(r["deblur"]["kernel_size"], 3);
     // the wrong count, or a bad size: exit 1, the file named, nothing written
     let e = d.path().join("e.pfm");
     for (text, says) in [
