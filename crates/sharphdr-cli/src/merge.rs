@@ -211,12 +211,13 @@ fn read_kernels(p: &Path, n: usize) -> Result<Vec<sharphdr::deblur::Kernel>, Fai
             .and_then(|t| t.as_array())
             .ok_or_else(|| bad(format!("kernel {j}: expected a \"taps\" array")))?
             .iter()
-            .map(|t| t.as_f64().filter(|v| v.is_finite() && *v >= 0.0))
-            .collect::<Option<Vec<f64>>>()
-            .ok_or_else(|| bad(format!("kernel {j}: taps must be finite numbers >= 0")))?
-            .into_iter()
-            .map(|v| v as f32)
-            .collect();
+            .map(|t| {
+                t.as_f64()
+                    .filter(|v| v.is_finite() && *v >= 0.0)
+                    .map(|v| v as f32)
+            })
+            .collect::<Option<Vec<f32>>>()
+            .ok_or_else(|| bad(format!("kernel {j}: taps must be finite numbers >= 0")))?;
         if taps.len() != size * size {
             return Err(bad(format!(
                 "kernel {j}: {} taps (expected size x size = {})",

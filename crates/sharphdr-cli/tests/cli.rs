@@ -366,10 +366,9 @@ fn kernels_in_runs_the_non_blind_solve() {
         assert!(!e.exists());
     }
     // with --no-deblur or the paper method: usage errors
-    for extra in [["--no-deblur", ""], ["--method", "paper"]] {
-        let extra: Vec<&str> = extra.iter().copied().filter(|x| !x.is_empty()).collect();
+    for extra in [&["--no-deblur"][..], &["--method", "paper"]] {
         let mut args = vec!["--kernels-in", s(&deltas)];
-        args.extend(extra);
+        args.extend_from_slice(extra);
         let o = merge(&e, &args);
         assert_eq!(o.status.code(), Some(2), "{args:?}");
         assert!(!e.exists());

@@ -496,16 +496,10 @@ pub fn deblur_given(
         stage: Stage::Deblur,
         total: 1,
     });
+    check_given(input, kernels, params)?;
     // every kernel the delta: nothing to deconvolve, the merge as it is (as the default
     // method does; the solve's prior would only smooth it)
     let radiance = if kernels.iter().all(Kernel::is_delta) {
-        if kernels.len() != input.frames.len() {
-            return Err(Error::InvalidParameter(format!(
-                "{} kernels for {} frames (expected one per frame)",
-                kernels.len(),
-                input.frames.len()
-            )));
-        }
         input.initial.clone()
     } else {
         deconvolve(input, kernels, params)?
@@ -530,6 +524,20 @@ pub fn deblur_given(
         rejected: false,
         rejected_early: false,
     })
+}
+
+/// The checks of a solve with given kernels: the parameters, the input, one kernel per frame.
+fn check_given(input: &DeblurInput, kernels: &[Kernel], params: &DeblurParams) -> Result<()> {
+    params.validate()?;
+    check_input(input)?;
+    if kernels.len() != input.frames.len() {
+        return Err(Error::InvalidParameter(format!(
+            "{} kernels for {} frames (expected one per frame)",
+            kernels.len(),
+            input.frames.len()
+        )));
+    }
+    Ok(())
 }
 
 fn check_input(input: &DeblurInput) -> Result<()> {
@@ -1638,15 +1646,7 @@ fn merge_output(
 /// every channel given one kernel per frame, with [`Method::Default`]'s weighted data term,
 /// prior and conjugate gradients (`params.final_iterations` steps from the initial merge).
 pub fn deconvolve(input: &DeblurInput, kernels: &[Kernel], params: &DeblurParams) -> Result<Image> {
-    params.validate()?;
-    check_input(input)?;
-    if kernels.len() != input.frames.len() {
-        return Err(Error::InvalidParameter(format!(
-            "{} kernels for {} frames (expected one per frame)",
-            kernels.len(),
-            input.frames.len()
-        )));
-    }
+    check_given(input, kernels, params)?;
     let noise = NoiseModel {
         shot: params.noise_shot,
         read: params.noise_read,
