@@ -411,7 +411,7 @@ pub struct Shape {
 }
 
 /// Frames of at most this many pixels recover the response from every pixel (the sampler's
-/// grid of about 400 000 candidates, read from the compact frames); larger frames recover it
+/// grid of 150 000 to 600 000 candidates, read from the compact frames); larger frames recover it
 /// from a warped subsample of at most this many pixels. 4 megapixels: the 2000x1500 frames
 /// of the speed target use every pixel.
 pub const RESPONSE_MAX_PIXELS: usize = 4_000_000;

@@ -359,13 +359,15 @@ fn solve_curves(
 ) -> Result<ResponseCurve> {
     use rayon::prelude::*;
     let log_t: Vec<f64> = exposures.iter().map(|t| t.ln()).collect();
+    // validity does not depend on the channel: tested once per candidate
+    let ok: Vec<bool> = (0..grid.len()).into_par_iter().map(valid).collect();
     // the channels are independent: solved in parallel, errors reported in channel order
     let per_channel: Vec<Result<([f64; 256], [f64; 256])>> = (0..nc)
         .into_par_iter()
         .map(|c| {
             let idx = sampling::select_with(
                 &|idx| value(reference, c, idx),
-                &|k| valid(k),
+                &|k| ok[k],
                 grid,
                 flat,
                 c,

@@ -144,8 +144,13 @@ pub fn flatness_of(guide: &Plane<f32>) -> Plane<f32> {
     grad2(&blur1(guide))
 }
 
-/// The sampler's candidate pixels: on large frames a regular grid of about 400 000 (more
-/// only cost time), every interior pixel on small ones; candidate `k` is pixel
+/// The sampler's candidate pixels: on large frames a regular grid of 150 000 to 600 000
+/// (the stride the largest whose grid keeps at least 150 000: the default 1000 samples per
+/// channel come from the flattest quarter of each of 16 code bands, so a denser grid only
+/// costs time; on the 2000x1500 speed case, stride 4 instead of 2 measured the same scores
+/// and curve errors within the spread between seeds, 0.029-0.043 stops over six seeds
+/// against 0.025-0.053, and a response stage of 27 ms instead of 64), every interior pixel
+/// on frames under 600 000 pixels; candidate `k` is pixel
 /// `(xs[k % nx], ys[k / nx])`, row-major, so that k's order is the pixel index's.
 #[derive(Clone, Debug)]
 pub struct Grid {
@@ -157,7 +162,7 @@ pub struct Grid {
 impl Grid {
     /// The grid of a `w` x `h` frame.
     pub fn new(w: usize, h: usize) -> Grid {
-        let stride = (((w * h) as f64 / 400_000.0).sqrt().floor() as usize).max(1);
+        let stride = (((w * h) as f64 / 150_000.0).sqrt().floor() as usize).max(1);
         Grid {
             w,
             xs: (1..w.saturating_sub(1)).step_by(stride).collect(),
@@ -311,31 +316,39 @@ pub fn select(
 /// [`grid_flatness`]): the same samples as [`select`] on frames and masks holding those
 /// values.
 pub(crate) fn select_with(
-    code: &impl Fn(usize) -> f32,
-    valid: &impl Fn(usize) -> bool,
+    code: &(impl Fn(usize) -> f32 + Sync),
+    valid: &(impl Fn(usize) -> bool + Sync),
     grid: &Grid,
     flat: &[f32],
     channel: usize,
     n: usize,
     seed: u64,
 ) -> Vec<usize> {
+    use rayon::prelude::*;
     let nb = 256usize.div_ceil(BAND);
     // the candidates by number k, each as (flatness, k) in its code band; a first pass finds
     // each candidate's band and the band sizes, so that the bands are allocated once at
     // their size (half the memory of (flatness, index) pairs, no regrowth)
+    // (the bands found in parallel, in chunks of the candidates; counted in order)
+    const CHUNK: usize = 1 << 14;
     let mut band_of = vec![u8::MAX; grid.len()];
+    band_of
+        .par_chunks_mut(CHUNK)
+        .enumerate()
+        .for_each(|(c, chunk)| {
+            for (j, bk) in chunk.iter_mut().enumerate() {
+                let k = c * CHUNK + j;
+                let z = round_code(code(grid.index(k)));
+                if (1.0..=254.0).contains(&z) && valid(k) {
+                    *bk = (z as usize / BAND) as u8;
+                }
+            }
+        });
     let mut sizes = vec![0usize; nb];
-    for (k, bk) in band_of.iter_mut().enumerate() {
-        let z = round_code(code(grid.index(k)));
-        if !(1.0..=254.0).contains(&z) {
-            continue;
+    for &b in &band_of {
+        if b != u8::MAX {
+            sizes[b as usize] += 1;
         }
-        if !valid(k) {
-            continue;
-        }
-        let b = z as usize / BAND;
-        *bk = b as u8;
-        sizes[b] += 1;
     }
     let mut bands: Vec<Vec<(f32, u32)>> = sizes.iter().map(|&n| Vec::with_capacity(n)).collect();
     for (k, &b) in band_of.iter().enumerate() {
@@ -345,17 +358,22 @@ pub(crate) fn select_with(
         }
     }
     let index_of = |k: u32| grid.index(k as usize);
-    // the flattest fraction of each band
-    for b in bands.iter_mut() {
+    // the flattest fraction of each band, in index order (the sampling below is
+    // reproducible). A total order (gradient, then index), so the kept set does not depend
+    // on the input order: the `keep`-th smallest found on a copy (linear time), then the
+    // band filtered in place against it. Each band was pushed in index order, so the filter
+    // keeps that order: the same list as selecting and then sorting by index, without the
+    // sort (the bands of a 3 MP frame hold ~750 000 candidates per channel).
+    bands.par_iter_mut().for_each(|b| {
         let keep = ((b.len() as f64 * FLAT_FRACTION).ceil() as usize).min(b.len());
         if keep > 0 && keep < b.len() {
-            // a total order (gradient, then index): the kept set does not depend on the input
-            // order; then by index, so that the sampling below is reproducible
-            b.select_nth_unstable_by(keep - 1, |a, c| a.0.total_cmp(&c.0).then(a.1.cmp(&c.1)));
-            b.truncate(keep);
-            b.sort_unstable_by_key(|p| p.1);
+            let order = |a: &(f32, u32), c: &(f32, u32)| a.0.total_cmp(&c.0).then(a.1.cmp(&c.1));
+            let mut copy = b.clone();
+            let (_, &mut pivot, _) = copy.select_nth_unstable_by(keep - 1, order);
+            b.retain(|p| order(p, &pivot) != std::cmp::Ordering::Greater);
+            debug_assert_eq!(b.len(), keep);
         }
-    }
+    });
     // equal shares, leftovers redistributed to bands with spare candidates
     let mut quota = vec![0usize; nb];
     let mut left = n;
