@@ -7,7 +7,7 @@ pub mod refine;
 pub mod rigid;
 
 use crate::error::{Error, Result};
-use crate::image::{Codes, Image, Plane};
+use crate::image::{CodeData, Codes, Image, Plane};
 use rayon::prelude::*;
 
 pub use rigid::warp;
@@ -159,6 +159,9 @@ fn half_level_of_codes(codes: &Codes) -> (Plane<f32>, (f64, f64)) {
     let (w, h) = (codes.width(), codes.height());
     let g = codes.guide_index();
     let (hw, hh) = (w / 2, h / 2);
+    if let (CodeData::U8(v), true) = (codes.data(), hh > 0) {
+        return half_level_of_u8(v, w, h, codes.n_channels(), g);
+    }
     let mut l1 = Plane::<f32>::new(hw, hh);
     let count = |row: &[f32]| {
         row.iter().fold((0u64, 0u64), |(lo, hi), &v| {
@@ -204,6 +207,47 @@ fn half_level_of_codes(codes: &Codes) -> (Plane<f32>, (f64, f64)) {
             hi += c.1;
         }
     }
+    let n = (w * h).max(1) as f64;
+    (l1, (lo as f64 / n, hi as f64 / n))
+}
+
+/// [`half_level_of_codes`] of 8-bit codes (`v`: `nc` interleaved channels, `g` the guide;
+/// at least two rows), read straight from the bytes: the same values, bit for bit (the box
+/// sums of integer codes are exact in `f32` in any order, `clean` is the identity on
+/// `0..=255`) and the same counts, without the per-row `f32` copies.
+fn half_level_of_u8(v: &[u8], w: usize, h: usize, nc: usize, g: usize) -> (Plane<f32>, (f64, f64)) {
+    let (hw, hh) = (w / 2, h / 2);
+    let mut l1 = Plane::<f32>::new(hw, hh);
+    let row = |y: usize| &v[y * w * nc..(y + 1) * w * nc];
+    let count = |r: &[u8]| {
+        r.iter()
+            .skip(g)
+            .step_by(nc)
+            .fold((0u64, 0u64), |(lo, hi), &c| {
+                (lo + (c <= 2) as u64, hi + (c >= 253) as u64)
+            })
+    };
+    let counts: Vec<(u64, u64)> = l1
+        .data_mut()
+        .par_chunks_mut(hw.max(1))
+        .enumerate()
+        .map(|(y, out)| {
+            let (a, b) = (row(2 * y), row(2 * y + 1));
+            for (x, o) in out.iter_mut().enumerate().take(hw) {
+                let i = 2 * x * nc + g;
+                let s = a[i] as u32 + a[i + nc] as u32 + b[i] as u32 + b[i + nc] as u32;
+                *o = 0.25 * s as f32;
+            }
+            let (ca, cb) = (count(a), count(b));
+            let mut c = (ca.0 + cb.0, ca.1 + cb.1);
+            if y + 1 == hh && h % 2 == 1 {
+                let cl = count(row(h - 1));
+                c = (c.0 + cl.0, c.1 + cl.1);
+            }
+            c
+        })
+        .collect();
+    let (lo, hi) = counts.iter().fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
     let n = (w * h).max(1) as f64;
     (l1, (lo as f64 / n, hi as f64 / n))
 }
