@@ -162,6 +162,14 @@ fn half_level_of_codes(codes: &Codes) -> (Plane<f32>, (f64, f64)) {
     if let (CodeData::U8(v), true) = (codes.data(), hh > 0) {
         return half_level_of_u8(v, w, h, codes.n_channels(), g);
     }
+    half_level_of_rows(codes)
+}
+
+/// [`half_level_of_codes`] from the guide channel's rows as `f32` (any bit depth).
+fn half_level_of_rows(codes: &Codes) -> (Plane<f32>, (f64, f64)) {
+    let (w, h) = (codes.width(), codes.height());
+    let g = codes.guide_index();
+    let (hw, hh) = (w / 2, h / 2);
     let mut l1 = Plane::<f32>::new(hw, hh);
     let count = |row: &[f32]| {
         row.iter().fold((0u64, 0u64), |(lo, hi), &v| {
@@ -692,6 +700,32 @@ fn refine_sigma(l: usize, refine_end: usize) -> f64 {
 mod tests {
     use super::*;
     use crate::image::CodeData;
+
+    /// The 8-bit path of the half level (read from the bytes) gives the rows path's values
+    /// and clip fractions bit for bit: grey and RGB, odd and even sizes, codes over the whole
+    /// range (the counts at 0..=2 and 253..=255 included).
+    #[test]
+    fn half_level_of_u8_is_the_rows_path() {
+        let mut s = 12345u32;
+        for (w, h, nc) in [(7usize, 5usize, 1usize), (8, 6, 3), (33, 17, 3), (2, 3, 1)] {
+            let v: Vec<u8> = (0..w * h * nc)
+                .map(|_| {
+                    s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+                    (s >> 24) as u8
+                })
+                .collect();
+            let c = Codes::new(w, h, nc, CodeData::U8(v));
+            let (a, fa) = half_level_of_codes(&c);
+            let (b, fb) = half_level_of_rows(&c);
+            assert_eq!((a.width(), a.height()), (b.width(), b.height()));
+            let bits = |p: &Plane<f32>| p.data().iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "{w}x{h}x{nc}");
+            assert_eq!(fa, fb, "{w}x{h}x{nc}");
+            if w * h >= 100 {
+                assert!(fa.0 > 0.0 && fa.1 > 0.0, "the counts are exercised");
+            }
+        }
+    }
 
     /// A dim, hard-edged pair (codes 0 or 255 but for thin edges: too few mid-tones for the
     /// Gauss-Newton refinement) is aligned by the bitmaps at full resolution: an odd shift,
