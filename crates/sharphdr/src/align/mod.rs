@@ -157,10 +157,8 @@ fn clip_fractions(p: &Plane<f32>) -> (f64, f64) {
 /// the `f32` guide plane (the same cleaned codes, summed in the same order; integer counts).
 fn half_level_of_codes(codes: &Codes) -> (Plane<f32>, (f64, f64)) {
     let (w, h) = (codes.width(), codes.height());
-    let g = codes.guide_index();
-    let (hw, hh) = (w / 2, h / 2);
-    if let (CodeData::U8(v), true) = (codes.data(), hh > 0) {
-        return half_level_of_u8(v, w, h, codes.n_channels(), g);
+    if let (CodeData::U8(v), true) = (codes.data(), h >= 2) {
+        return half_level_of_u8(v, w, h, codes.n_channels(), codes.guide_index());
     }
     half_level_of_rows(codes)
 }
