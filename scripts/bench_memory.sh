@@ -68,7 +68,7 @@ PY
   TIMES=$(cat "$DIR/times.txt")
   LOG="$DIR/time.log"
   /usr/bin/time -v "$BIN" merge $FRAMES --times "$TIMES" -o "$DIR/out.exr" \
-    --max-memory "$BUDGET" --quiet 2>"$LOG" || { cat "$LOG" >&2; exit 1; }
+    --no-deblur --max-memory "$BUDGET" --quiet 2>"$LOG" || { cat "$LOG" >&2; exit 1; }
   PEAK_KB=$(awk -F: '/Maximum resident set size/ {gsub(/ /, "", $2); print $2}' "$LOG")
   WALL=$(awk '/Elapsed \(wall clock\)/ {print $NF}' "$LOG")
   python3 - "$c" "$PEAK_KB" "$N" "$W" "$H" "$BUDGET" "$WALL" <<'PY'

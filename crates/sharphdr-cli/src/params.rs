@@ -212,6 +212,12 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
         "refine to sub-pixel shift and finer angle",
     ),
     (
+        "align.chain_short",
+        "bool",
+        "true|false",
+        "align frames two or more steps shorter than the reference to their longer neighbour, chained",
+    ),
+    (
         "response.smoothness",
         "dimensionless",
         "0..=1e6",

@@ -186,8 +186,13 @@ fn capture_time_orders_and_splits_brackets() {
     dated_jpeg(&inp.join("z2.jpg"), 4.0, "2024:01:02 10:00:01");
     dated_jpeg(&inp.join("a0.jpg"), 0.5, "2024:01:02 10:00:30");
     dated_jpeg(&inp.join("a1.jpg"), 2.0, "2024:01:02 10:00:31");
+    // --no-align: the test is about grouping, and these frames are one periodic pattern (a
+    // period of 14 px in y) that no alignment can register: aligned, the five-frame bracket
+    // below came out shifted by whole periods (dy -28, -28, 0, -14, 0 px), and with the short
+    // frames chained (align.chain_short) by more, which leaves its 64x48 frames no common
+    // area to recover a response from
     let out = d.path().join("out");
-    let o = batch(&inp, &out, &[]);
+    let o = batch(&inp, &out, &["--no-align"]);
     let t = text(&o);
     assert!(o.status.success(), "{t}");
     assert!(
@@ -200,7 +205,7 @@ fn capture_time_orders_and_splits_brackets() {
     );
     // a gap allowance above 30 s makes it one bracket of 5, in capture order
     let out2 = d.path().join("out2");
-    let o = batch(&inp, &out2, &["--gap", "60"]);
+    let o = batch(&inp, &out2, &["--gap", "60", "--no-align"]);
     let t = text(&o);
     assert!(o.status.success(), "{t}");
     assert!(

@@ -192,18 +192,27 @@ pub fn reconstruct_with(
         // (the same estimates as align::estimate per frame, bit for bit)
         let prepared =
             align::Reference::from_plane(bracket.frames()[reference].codes.guide(), &params.align)?;
-        // frames in groups of `align_at_once` (each estimate holds a few full-size planes);
-        // every estimate is independent of the others, so the grouping does not change them
+        // each frame against the reference, or (`chain_short`) a frame two or more steps
+        // shorter against its next longer frame, chained below; the frames are sorted by
+        // exposure, so that is frame i + 1
+        let chained = |i: usize| params.align.chain_short && i + 1 < reference;
+        // frames in groups of `align_at_once` (each estimate holds a few full-size planes,
+        // a chained one also its own prepared reference, counted in memory_need); every
+        // estimate is independent of the others, so the grouping does not change them
         let order: Vec<usize> = (0..n).filter(|&i| i != reference).collect();
         for group in order.chunks(align_at_once.max(1)) {
             use rayon::prelude::*;
             let estimates: Vec<Result<Transform>> = group
                 .par_iter()
                 .map(|&i| {
+                    let frames = bracket.frames();
                     if cancel.is_cancelled() {
                         Err(Error::Cancelled)
+                    } else if chained(i) {
+                        align::Reference::from_plane(frames[i + 1].codes.guide(), &params.align)?
+                            .estimate_codes(&frames[i].codes)
                     } else {
-                        prepared.estimate_codes(&bracket.frames()[i].codes)
+                        prepared.estimate_codes(&frames[i].codes)
                     }
                 })
                 .collect();
@@ -212,6 +221,10 @@ pub fn reconstruct_with(
             }
         }
         drop(prepared);
+        // the chained motions, from the reference's shorter neighbour outwards
+        for i in (0..n).rev().filter(|&i| chained(i)) {
+            alignment[i] = align::compose(&alignment[i], &alignment[i + 1]);
+        }
         for i in 0..n {
             progress(Event::Advance {
                 stage: Stage::Align,
@@ -477,6 +490,12 @@ const ALIGN_REFERENCE_BYTES_PER_PIXEL: u64 = 6;
 /// bytes), bitmaps (a quarter byte each for it and the reference) and row buffers, so 5 is a
 /// wide margin.
 const ALIGN_BYTES_PER_PIXEL: u64 = 5;
+/// The extra working memory of an estimate chained to a neighbour frame
+/// ([`AlignParams::chain_short`]: it prepares that frame as its own reference), bytes per
+/// pixel: on 7 x 24 MP, two chained estimates at a time peaked 60 MiB (1.25 bytes per pixel
+/// each) above the same bracket aligned without chaining (893 vs 833 MiB, the most of two
+/// runs each; 853 and 834 in the others); 2 leaves a margin.
+const ALIGN_CHAINED_BYTES_PER_PIXEL: u64 = 2;
 /// Working memory of the joint deblurring, in `f32` frame-sized images (latent image,
 /// gradients, conjugate-gradient vectors, FFT buffers): conservative (5 x 3 MP with
 /// `--method default`: 669 MiB measured, 765 MiB estimated).
@@ -497,9 +516,14 @@ pub fn memory_need(shape: &Shape, deblur: bool, align_at_once: usize) -> u64 {
     let codes = n * p * nc * (shape.bits as u64 / 8).max(1);
     // decoding: the frames plus one decoder buffer per frame in flight (16-bit, alpha)
     let decode = codes + codes / n.max(1);
+    // (an estimate chained to a neighbour, AlignParams::chain_short, also prepares that
+    // neighbour as its reference: at most n - 2 frames are chained, whatever the reference)
+    let k = align_at_once.max(1) as u64;
+    let chained = k.min(n.saturating_sub(2));
     let align = codes
         + ALIGN_REFERENCE_BYTES_PER_PIXEL * p
-        + align_at_once.max(1) as u64 * ALIGN_BYTES_PER_PIXEL * p;
+        + k * ALIGN_BYTES_PER_PIXEL * p
+        + chained * ALIGN_CHAINED_BYTES_PER_PIXEL * p;
     let out = f32_frame + p; // radiance + trusted map
     let write = 3 * f32_frame; // radiance, EXR/preview buffers
     let step = response_step(shape.width, shape.height) as u64;
@@ -536,8 +560,9 @@ mod tests {
     }
 
     /// The estimate against the measured peaks (release, 2 threads; scripts/bench_memory.sh,
-    /// scripts/bench_vs_opencv.py, a deblur run): 7 x 24 MP 797 MiB aligning one frame at a
-    /// time and 848 MiB two at a time, 5 x 6 MP 302 MiB, 5 x 3 MP 112 MiB and 669 MiB with
+    /// scripts/bench_vs_opencv.py, a deblur run): 7 x 24 MP 803 MiB aligning one frame at a
+    /// time and 853-893 MiB two at a time (2026-12-19, with the short frames' chained
+    /// estimates; 797 and 848 before them), 5 x 6 MP 302 MiB, 5 x 3 MP 112 MiB and 669 MiB with
     /// deblurring. Never below the measurement (3 % slack for run-to-run variation of the
     /// allocator), at most 35 % above it (a budget check that refuses what would fit is a
     /// nuisance, not a failure).
@@ -548,8 +573,8 @@ mod tests {
         // below its phase estimate, whose fixed overhead (BASE_BYTES) is sized for the larger
         // brackets: up to 80 % above the measurement there
         for (s, deblur, k, measured, over) in [
-            (shape(6000, 4000, 7), false, 1, 797.0, 1.35),
-            (shape(6000, 4000, 7), false, 2, 848.0, 1.35),
+            (shape(6000, 4000, 7), false, 1, 803.0, 1.35),
+            (shape(6000, 4000, 7), false, 2, 893.0, 1.35),
             (shape(3000, 2000, 5), false, 2, 302.0, 1.35),
             (shape(2000, 1500, 5), false, 2, 112.0, 1.8),
             (shape(2000, 1500, 5), true, 2, 669.0, 1.35),

@@ -274,18 +274,33 @@ fn evaluation_brackets() {
         let r = truth["reference"].as_u64().unwrap() as usize;
         let reference = green(&case.join(frames[r]["file"].as_str().unwrap()));
         let mu_r = centroid(&frames[r]["kernel"]);
-        let results: Vec<_> = (0..frames.len())
+        // as the pipeline aligns a bracket (AlignParams::chain_short): a frame two or more
+        // steps shorter than the reference against its next longer frame (the frames are
+        // in exposure order), its motion chained to that frame's
+        let file = |i: usize| case.join(frames[i]["file"].as_str().unwrap());
+        let mut results: Vec<_> = (0..frames.len())
             .into_par_iter()
             .filter(|&i| i != r)
             .map(|i| {
-                let f = &frames[i];
-                let moving = green(&case.join(f["file"].as_str().unwrap()));
+                let moving = green(&file(i));
                 let t0 = std::time::Instant::now();
-                let t = align::estimate(&reference, &moving, &AlignParams::default()).unwrap();
+                let t = if i + 1 < r {
+                    align::estimate(&green(&file(i + 1)), &moving, &AlignParams::default())
+                } else {
+                    align::estimate(&reference, &moving, &AlignParams::default())
+                }
+                .unwrap();
                 let ms = t0.elapsed().as_secs_f64() * 1e3;
                 (i, t, ms)
             })
             .collect();
+        for k in (0..results.len()).rev() {
+            let i = results[k].0;
+            if i + 1 < r {
+                let next = results.iter().find(|e| e.0 == i + 1).unwrap().1;
+                results[k].1 = align::compose(&results[k].1, &next);
+            }
+        }
         for (i, t, ms) in results {
             let f = &frames[i];
             let (dx, dy, th) = (
@@ -322,7 +337,8 @@ fn evaluation_brackets() {
     );
 }
 
-/// Gross-failure bounds of [`evaluation_brackets`] (measured maxima 7.5 px, 1.02 deg).
+/// Gross-failure bounds of [`evaluation_brackets`] (measured maxima 7.5 px, 1.02 deg with
+/// every frame aligned to the reference directly; 4.2 px, 0.41 deg chained).
 const GROSS_PX: f64 = 10.0;
 const GROSS_DEG: f64 = 1.5;
 

@@ -34,6 +34,17 @@ pub struct AlignParams {
     pub max_rotation_deg: f64,
     /// Refine the integer result to sub-pixel shift and finer angle. Default true.
     pub subpixel: bool,
+    /// Bracket alignment ([`crate::pipeline::reconstruct`]): each frame two or more
+    /// exposure steps shorter than the reference is aligned to the next longer frame and its
+    /// motion chained to the reference's ([`compose`]), instead of aligned to the reference
+    /// directly. Default true: a short frame has more in common with its neighbour (one step
+    /// of exposure, less blur) than with a reference two or more steps longer and blurred;
+    /// measured on the dev evaluation brackets (levin5, the five-frame sets: shortest frame
+    /// 0.2-7.5 px from the centroid-consistent truth aligned directly, 0.2-3.2 px chained)
+    /// the classic merges gain up to 1.8 dB PSNR-mu (see README). The longer frames stay
+    /// aligned to the reference: chained through their blurred neighbours they measured worse
+    /// (2-13 px).
+    pub chain_short: bool,
 }
 
 impl Default for AlignParams {
@@ -42,7 +53,22 @@ impl Default for AlignParams {
             max_shift_px: 96,
             max_rotation_deg: 3.5,
             subpixel: true,
+            chain_short: true,
         }
+    }
+}
+
+/// The motion of frame `i` against the reference from `pair`, frame `i`'s motion against a
+/// frame `j`, and `next`, frame `j`'s motion against the reference: a reference point `p`
+/// appears in `j` at `A_n (p - c) + c + d_n` and that point in `i` at
+/// `A_p (A_n (p - c) + d_n) + c + d_p`, so the angles add and the shift is `A_p d_n + d_p`
+/// (rotations about the same centre `c`, which cancels).
+pub fn compose(pair: &Transform, next: &Transform) -> Transform {
+    let (s, c) = pair.theta_deg.to_radians().sin_cos();
+    Transform {
+        dx: c * next.dx + s * next.dy + pair.dx,
+        dy: -s * next.dx + c * next.dy + pair.dy,
+        theta_deg: pair.theta_deg + next.theta_deg,
     }
 }
 
@@ -698,6 +724,38 @@ fn refine_sigma(l: usize, refine_end: usize) -> f64 {
 mod tests {
     use super::*;
     use crate::image::CodeData;
+
+    /// `compose` maps every point as the two motions applied in turn (through
+    /// `rigid::matrix`), and the identity is neutral on either side.
+    #[test]
+    fn compose_is_the_motions_in_turn() {
+        let (w, h) = (640usize, 480usize);
+        let map = |t: &Transform, (x, y): (f64, f64)| {
+            let m = rigid::matrix(t, w, h);
+            (m[0] * x + m[1] * y + m[2], m[3] * x + m[4] * y + m[5])
+        };
+        let a = Transform {
+            dx: 3.25,
+            dy: -7.5,
+            theta_deg: 1.3,
+        };
+        let b = Transform {
+            dx: -12.0,
+            dy: 4.75,
+            theta_deg: -2.7,
+        };
+        let ab = compose(&a, &b);
+        for p in [(0.0, 0.0), (639.0, 479.0), (100.5, 300.25), (-20.0, 500.0)] {
+            let (x1, y1) = map(&ab, p);
+            let (x2, y2) = map(&a, map(&b, p));
+            assert!((x1 - x2).abs() < 1e-9 && (y1 - y2).abs() < 1e-9, "{p:?}");
+        }
+        let id = Transform::default();
+        assert_eq!(compose(&a, &id), a);
+        let e = compose(&id, &b);
+        assert!((e.dx - b.dx).abs() < 1e-12 && (e.dy - b.dy).abs() < 1e-12);
+        assert_eq!(e.theta_deg, b.theta_deg);
+    }
 
     /// The 8-bit path of the half level (read from the bytes) gives the rows path's values
     /// and clip fractions bit for bit: grey and RGB, odd and even sizes, codes over the whole
