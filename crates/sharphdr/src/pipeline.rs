@@ -492,9 +492,9 @@ const ALIGN_REFERENCE_BYTES_PER_PIXEL: u64 = 6;
 const ALIGN_BYTES_PER_PIXEL: u64 = 5;
 /// The extra working memory of an estimate chained to a neighbour frame
 /// ([`AlignParams::chain_short`]: it prepares that frame as its own reference), bytes per
-/// pixel: on 7 x 24 MP, two chained estimates at a time peaked 60 MiB (1.25 bytes per pixel
-/// each) above the same bracket aligned without chaining (893 vs 833 MiB, the most of two
-/// runs each; 853 and 834 in the others); 2 leaves a margin.
+/// pixel: on 7 x 24 MP, with two chained estimates the peak was 853-893 MiB over four runs
+/// against 833-879 MiB over three without chaining, at most 60 MiB more (1.25 bytes per
+/// pixel per chained estimate); 2 leaves a margin.
 const ALIGN_CHAINED_BYTES_PER_PIXEL: u64 = 2;
 /// Working memory of the joint deblurring, in `f32` frame-sized images (latent image,
 /// gradients, conjugate-gradient vectors, FFT buffers): conservative (5 x 3 MP with

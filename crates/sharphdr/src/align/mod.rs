@@ -181,75 +181,15 @@ fn clip_fractions(p: &Plane<f32>) -> (f64, f64) {
 /// Level 1 of [`clean_pyramid`] and [`clip_fractions`] of a frame's guide channel, read from
 /// its compact codes in one pass (rows in parallel): the same values, bit for bit, as from
 /// the `f32` guide plane (the same cleaned codes, summed in the same order; integer counts).
+/// 8-bit codes are read straight from the bytes (box sums of integer codes are exact in
+/// `f32` in any order, and `clean` is the identity on `0..=255`), other depths through their
+/// guide rows as `f32` ([`half_level_of_rows`]).
 fn half_level_of_codes(codes: &Codes) -> (Plane<f32>, (f64, f64)) {
-    let (w, h) = (codes.width(), codes.height());
-    if let (CodeData::U8(v), true) = (codes.data(), h >= 2) {
-        return half_level_of_u8(v, w, h, codes.n_channels(), codes.guide_index());
-    }
-    half_level_of_rows(codes)
-}
-
-/// [`half_level_of_codes`] from the guide channel's rows as `f32` (any bit depth).
-fn half_level_of_rows(codes: &Codes) -> (Plane<f32>, (f64, f64)) {
-    let (w, h) = (codes.width(), codes.height());
+    let (w, h, nc) = (codes.width(), codes.height(), codes.n_channels());
     let g = codes.guide_index();
-    let (hw, hh) = (w / 2, h / 2);
-    let mut l1 = Plane::<f32>::new(hw, hh);
-    let count = |row: &[f32]| {
-        row.iter().fold((0u64, 0u64), |(lo, hi), &v| {
-            let v = clean(v);
-            (lo + (v <= 2.0) as u64, hi + (v >= 253.0) as u64)
-        })
+    let CodeData::U8(v) = codes.data() else {
+        return half_level_of_rows(codes);
     };
-    // per output row: source rows 2y and 2y + 1 (and, for an odd height, the last row too
-    // with the last output row), counted for the fractions
-    let counts: Vec<(u64, u64)> = l1
-        .data_mut()
-        .par_chunks_mut(hw.max(1))
-        .enumerate()
-        .map(|(y, out)| {
-            let (mut a, mut b) = (vec![0.0f32; w], vec![0.0f32; w]);
-            codes.row_into(g, 2 * y, &mut a);
-            codes.row_into(g, 2 * y + 1, &mut b);
-            for (x, o) in out.iter_mut().enumerate().take(hw) {
-                *o = 0.25
-                    * (clean(a[2 * x])
-                        + clean(a[2 * x + 1])
-                        + clean(b[2 * x])
-                        + clean(b[2 * x + 1]));
-            }
-            let (ca, cb) = (count(&a), count(&b));
-            let mut c = (ca.0 + cb.0, ca.1 + cb.1);
-            if y + 1 == hh && h % 2 == 1 {
-                codes.row_into(g, h - 1, &mut a);
-                let cl = count(&a);
-                c = (c.0 + cl.0, c.1 + cl.1);
-            }
-            c
-        })
-        .collect();
-    let (mut lo, mut hi) = counts.iter().fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
-    if hh == 0 {
-        // no output row: count every source row here
-        let mut a = vec![0.0f32; w];
-        for y in 0..h {
-            codes.row_into(g, y, &mut a);
-            let c = count(&a);
-            lo += c.0;
-            hi += c.1;
-        }
-    }
-    let n = (w * h).max(1) as f64;
-    (l1, (lo as f64 / n, hi as f64 / n))
-}
-
-/// [`half_level_of_codes`] of 8-bit codes (`v`: `nc` interleaved channels, `g` the guide;
-/// at least two rows), read straight from the bytes: the same values, bit for bit (the box
-/// sums of integer codes are exact in `f32` in any order, `clean` is the identity on
-/// `0..=255`) and the same counts, without the per-row `f32` copies.
-fn half_level_of_u8(v: &[u8], w: usize, h: usize, nc: usize, g: usize) -> (Plane<f32>, (f64, f64)) {
-    let (hw, hh) = (w / 2, h / 2);
-    let mut l1 = Plane::<f32>::new(hw, hh);
     let row = |y: usize| &v[y * w * nc..(y + 1) * w * nc];
     let count = |r: &[u8]| {
         r.iter()
@@ -259,27 +199,93 @@ fn half_level_of_u8(v: &[u8], w: usize, h: usize, nc: usize, g: usize) -> (Plane
                 (lo + (c <= 2) as u64, hi + (c >= 253) as u64)
             })
     };
-    let counts: Vec<(u64, u64)> = l1
-        .data_mut()
-        .par_chunks_mut(hw.max(1))
-        .enumerate()
-        .map(|(y, out)| {
+    half_level_with(
+        w,
+        h,
+        &|y, out| {
             let (a, b) = (row(2 * y), row(2 * y + 1));
-            for (x, o) in out.iter_mut().enumerate().take(hw) {
+            for (x, o) in out.iter_mut().enumerate() {
                 let i = 2 * x * nc + g;
                 let s = a[i] as u32 + a[i + nc] as u32 + b[i] as u32 + b[i + nc] as u32;
                 *o = 0.25 * s as f32;
             }
             let (ca, cb) = (count(a), count(b));
-            let mut c = (ca.0 + cb.0, ca.1 + cb.1);
-            if y + 1 == hh && h % 2 == 1 {
-                let cl = count(row(h - 1));
-                c = (c.0 + cl.0, c.1 + cl.1);
-            }
-            c
+            (ca.0 + cb.0, ca.1 + cb.1)
+        },
+        &|y| count(row(y)),
+    )
+}
+
+/// [`half_level_of_codes`] from the guide channel's rows as `f32` (any bit depth).
+fn half_level_of_rows(codes: &Codes) -> (Plane<f32>, (f64, f64)) {
+    let (w, h) = (codes.width(), codes.height());
+    let g = codes.guide_index();
+    let count = |row: &[f32]| {
+        row.iter().fold((0u64, 0u64), |(lo, hi), &v| {
+            let v = clean(v);
+            (lo + (v <= 2.0) as u64, hi + (v >= 253.0) as u64)
         })
-        .collect();
-    let (lo, hi) = counts.iter().fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1));
+    };
+    half_level_with(
+        w,
+        h,
+        &|y, out| {
+            let (mut a, mut b) = (vec![0.0f32; w], vec![0.0f32; w]);
+            codes.row_into(g, 2 * y, &mut a);
+            codes.row_into(g, 2 * y + 1, &mut b);
+            for (x, o) in out.iter_mut().enumerate() {
+                *o = 0.25
+                    * (clean(a[2 * x])
+                        + clean(a[2 * x + 1])
+                        + clean(b[2 * x])
+                        + clean(b[2 * x + 1]));
+            }
+            let (ca, cb) = (count(&a), count(&b));
+            (ca.0 + cb.0, ca.1 + cb.1)
+        },
+        &|y| {
+            let mut a = vec![0.0f32; w];
+            codes.row_into(g, y, &mut a);
+            count(&a)
+        },
+    )
+}
+
+/// Pixels clipped low and high (see [`clip_fractions`]).
+type ClipCounts = (u64, u64);
+
+/// The half level of a `w` x `h` plane and its clip fractions: `box_row(y, out)` writes
+/// output row `y` (the 2 x 2 means of source rows `2y` and `2y + 1`) and returns those two
+/// rows' (low, high) clip counts, `count_row(y)` counts source row `y` alone (the last row of
+/// an odd height, or every row when there is no output row). Rows in parallel; integer
+/// counts, so the same whatever the thread count.
+fn half_level_with(
+    w: usize,
+    h: usize,
+    box_row: &(impl Fn(usize, &mut [f32]) -> ClipCounts + Sync),
+    count_row: &(impl Fn(usize) -> ClipCounts + Sync),
+) -> (Plane<f32>, (f64, f64)) {
+    let (hw, hh) = (w / 2, h / 2);
+    let mut l1 = Plane::<f32>::new(hw, hh);
+    let add = |a: (u64, u64), b: (u64, u64)| (a.0 + b.0, a.1 + b.1);
+    let (lo, hi) = if hh == 0 {
+        (0..h).map(count_row).fold((0, 0), add)
+    } else {
+        l1.data_mut()
+            .par_chunks_mut(hw.max(1))
+            .enumerate()
+            .map(|(y, out)| {
+                let c = box_row(y, &mut out[..hw]);
+                if y + 1 == hh && h % 2 == 1 {
+                    add(c, count_row(h - 1))
+                } else {
+                    c
+                }
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .fold((0, 0), add)
+    };
     let n = (w * h).max(1) as f64;
     (l1, (lo as f64 / n, hi as f64 / n))
 }

@@ -327,9 +327,9 @@ pub(crate) fn select_with(
     use rayon::prelude::*;
     let nb = 256usize.div_ceil(BAND);
     // the candidates by number k, each as (flatness, k) in its code band; a first pass finds
-    // each candidate's band and the band sizes, so that the bands are allocated once at
-    // their size (half the memory of (flatness, index) pairs, no regrowth)
-    // (the bands found in parallel, in chunks of the candidates; counted in order)
+    // each candidate's band (in parallel, in chunks of the candidates) and the band sizes,
+    // so that the bands are allocated once at their size (half the memory of (flatness,
+    // index) pairs, no regrowth)
     const CHUNK: usize = 1 << 14;
     let mut band_of = vec![u8::MAX; grid.len()];
     band_of
@@ -363,7 +363,7 @@ pub(crate) fn select_with(
     // on the input order: the `keep`-th smallest found on a copy (linear time), then the
     // band filtered in place against it. Each band was pushed in index order, so the filter
     // keeps that order: the same list as selecting and then sorting by index, without the
-    // sort (the bands of a 3 MP frame hold ~750 000 candidates per channel).
+    // sort (up to 600 000 candidates per channel).
     bands.par_iter_mut().for_each(|b| {
         let keep = ((b.len() as f64 * FLAT_FRACTION).ceil() as usize).min(b.len());
         if keep > 0 && keep < b.len() {
