@@ -70,6 +70,8 @@ struct Lanes {
     w3: __m256i,
     lo: __m256i,
     hi: __m256i,
+    /// the frame's width
+    fw: usize,
 }
 
 #[target_feature(enable = "avx2")]
@@ -103,6 +105,7 @@ fn row(
                 w3: _mm256_set1_epi32(3 * fw as i32),
                 lo: _mm256_set1_epi32(f.lo.min(i32::MAX as usize) as i32),
                 hi: _mm256_set1_epi32(f.hi.min(i32::MAX as usize) as i32),
+                fw,
             }
         })
         .collect();
@@ -132,6 +135,11 @@ fn row(
             }
             let z = match &f.warp {
                 Some(_) => sample(f.v, l, x0),
+                None if 3 * x0 + 28 <= f.v.len() => {
+                    // SAFETY: the 28 bytes from 3 x0 lie inside v (checked above)
+                    let d = unsafe { load_run(f.v, 3 * x0) };
+                    [unpack(d, 0), unpack(d, 1), unpack(d, 2)]
+                }
                 None => {
                     let p = &f.v[3 * x0..3 * x0 + 24];
                     let ch = |c: usize| {
@@ -287,6 +295,76 @@ fn sample(v: &[u8], l: &Lanes, x0: usize) -> [__m256; 3] {
     let p = _mm256_add_epi32(_mm256_mullo_epi32(iy, l.w), ix);
     let i0 = _mm256_add_epi32(p, _mm256_add_epi32(p, p));
     let i1 = _mm256_add_epi32(i0, l.w3);
+    // the common case at small angles: the eight lanes read one pair of source rows at
+    // consecutive columns, so their neighbours are two runs of 27 bytes, loaded whole and
+    // spread into lanes (the same integers as the gathers below, at a fraction of the cost)
+    let (cx, cy) = (_mm_cvtsi128_si32(x0a), _mm_cvtsi128_si32(y0a));
+    let run = _mm256_add_epi32(
+        _mm256_set1_epi32(cx),
+        _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+    );
+    let same = _mm256_and_si256(
+        _mm256_cmpeq_epi32(ix, run),
+        _mm256_cmpeq_epi32(iy, _mm256_set1_epi32(cy)),
+    );
+    // (cx, cy >= 0: truncations of clamped non-negative positions)
+    let c0 = (cy as usize * l.fw + cx as usize) * 3;
+    let c1 = c0 + 3 * l.fw;
+    let [a, b, cc, e] = if _mm256_movemask_epi8(same) == -1 && c1 + 28 <= v.len() {
+        // SAFETY: the 28 bytes from c0 and from c1 lie inside v (c0 < c1, checked above)
+        let (r0, r1) = unsafe { (load_run(v, c0), load_run(v, c1)) };
+        let left = |d: __m256i| std::array::from_fn(|c| unpack(d, c));
+        let right = |d: __m256i| std::array::from_fn(|c| unpack(d, c + 3));
+        [left(r0), right(r0), left(r1), right(r1)]
+    } else {
+        gathered(v, i0, i1)
+    };
+    std::array::from_fn(|c| {
+        let t = _mm256_add_ps(a[c], _mm256_mul_ps(_mm256_sub_ps(b[c], a[c]), fx));
+        let u = _mm256_add_ps(cc[c], _mm256_mul_ps(_mm256_sub_ps(e[c], cc[c]), fx));
+        _mm256_add_ps(t, _mm256_mul_ps(_mm256_sub_ps(u, t), fy))
+    })
+}
+
+/// Bytes `o..o + 12` and `o + 12..o + 28` of `v` in the low and high halves of a vector: the
+/// interleaved RGB codes of four pixels (and one more) in each half.
+///
+/// # Safety
+/// `o + 28 <= v.len()`; AVX2 available.
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn load_run(v: &[u8], o: usize) -> __m256i {
+    debug_assert!(o + 28 <= v.len());
+    // SAFETY: the caller's bound: both 16-byte loads end at or before o + 28
+    unsafe {
+        let p = v.as_ptr().add(o);
+        _mm256_set_m128i(
+            _mm_loadu_si128(p.add(12) as *const __m128i),
+            _mm_loadu_si128(p as *const __m128i),
+        )
+    }
+}
+
+/// Channel `k % 3` of the four pixels of each half of a [`load_run`] vector (the pixel after
+/// each for `k >= 3`: byte `3 j + k` of a half into lane `j`), as f32.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn unpack(d: __m256i, k: usize) -> __m256 {
+    let z = -1i8; // pshufb: a set high bit writes 0
+    let b = |j: usize| (3 * j + k) as i8;
+    #[rustfmt::skip]
+    let m = _mm256_setr_epi8(
+        b(0), z, z, z, b(1), z, z, z, b(2), z, z, z, b(3), z, z, z,
+        b(0), z, z, z, b(1), z, z, z, b(2), z, z, z, b(3), z, z, z,
+    );
+    _mm256_cvtepi32_ps(_mm256_shuffle_epi8(d, m))
+}
+
+/// The four neighbours' codes of [`sample`] by gathers at byte offsets `i0` (top-left) and
+/// `i1` (bottom-left): `[top-left, top-right, bottom-left, bottom-right]`, each per channel.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn gathered(v: &[u8], i0: __m256i, i1: __m256i) -> [[__m256; 3]; 4] {
     let two = _mm256_set1_epi32(2);
     let base = v.as_ptr() as *const i32;
     // SAFETY: x0 <= w - 2 and y0 <= h - 2, so the bytes i0..i0 + 6 and i1..i1 + 6 (the two
@@ -318,13 +396,7 @@ fn sample(v: &[u8], l: &Lanes, x0: usize) -> [__m256; 3] {
             f(_mm256_srli_epi32::<24>(db)),
         ]
     };
-    let (a, b) = (left(d0), right(d0, d1));
-    let (cc, e) = (left(d2), right(d2, d3));
-    std::array::from_fn(|c| {
-        let t = _mm256_add_ps(a[c], _mm256_mul_ps(_mm256_sub_ps(b[c], a[c]), fx));
-        let u = _mm256_add_ps(cc[c], _mm256_mul_ps(_mm256_sub_ps(e[c], cc[c]), fx));
-        _mm256_add_ps(t, _mm256_mul_ps(_mm256_sub_ps(u, t), fy))
-    })
+    [left(d0), right(d0, d1), left(d2), right(d2, d3)]
 }
 
 /// `lookup_hi` lane by lane: `e[0] + e[1] f` of the table of `(value, difference)` pairs at
