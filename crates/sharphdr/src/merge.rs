@@ -430,6 +430,10 @@ struct Tables {
     packed: Vec<[[f32; 4]; LUT]>,
     /// `(hi[z], hi[z+1] - hi[z])`, the same for the high taper.
     hi_packed: [[f32; 2]; LUT],
+    /// The codes below which [`lookup_hi`] is exactly 1: the number of leading
+    /// `hi_packed` entries `[1, 0]` (the AVX2 kernel skips the lookup there).
+    #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+    hi_flat: f32,
 }
 
 /// `(t[z], t[z+1] - t[z])` per code, the difference 0 at the last code.
@@ -530,6 +534,7 @@ impl Tables {
         for (z, e) in hi_packed.iter_mut().enumerate() {
             *e = pair(&hi, z);
         }
+        let hi_flat = hi_packed.iter().take_while(|e| **e == [1.0, 0.0]).count() as f32;
 
         Ok(Tables {
             xs,
@@ -539,6 +544,7 @@ impl Tables {
             inv_t,
             packed,
             hi_packed,
+            hi_flat,
         })
     }
 }
@@ -1129,9 +1135,14 @@ mod tests {
             s = s.wrapping_mul(1664525).wrapping_add(1013904223);
             zs.push(k as f32 + (s >> 8) as f32 / (1u32 << 24) as f32);
         }
+        // the AVX2 kernel's shortcut: exactly 1 below hi_flat (232: the taper's full range)
+        assert_eq!(t.hi_flat, 232.0);
         for &z in &zs {
             let h = lookup(&t.hi, z).to_bits();
             assert_eq!(lookup_hi(&t.hi_packed, z).to_bits(), h, "{z}");
+            if z < t.hi_flat {
+                assert_eq!(h, 1.0f32.to_bits(), "{z}");
+            }
             for i in 0..3 {
                 for c in 0..3 {
                     let (a, b) = lookup2(&t.wl[i][c], &t.wxl[i][c], z);

@@ -113,6 +113,7 @@ fn row(
     let c255 = _mm256_set1_ps(255.0);
     let lane_ix = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
     let hi_t = t.hi_packed.as_ptr() as *const f32;
+    let (hi_flat, one) = (_mm256_set1_ps(t.hi_flat), _mm256_set1_ps(1.0));
     let blocks = w / 8;
     for b in 0..blocks {
         let x0 = b * 8;
@@ -167,7 +168,12 @@ fn row(
                 unsafe { _mm256_storeu_ps(out.as_mut_ptr(), zv) };
             }
             let m = _mm256_max_ps(_mm256_max_ps(_mm256_max_ps(zero, z[0]), z[1]), z[2]);
-            let s = lookup2(hi_t, m, zero, c255);
+            // below hi_flat the table is [1, 0]: 1 + 0 fr = 1 exactly, without the gathers
+            let s = if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_LT_OQ>(m, hi_flat)) == 0xff {
+                one
+            } else {
+                lookup2(hi_t, m, zero, c255)
+            };
             // weight 0 outside the frame (skipped by the scalar path: +0 to the sums)
             let s = _mm256_and_ps(s, _mm256_castsi256_ps(valid));
             // the lanes that weigh (the scalar path skips s == 0: their products are masked
