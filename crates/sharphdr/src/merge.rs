@@ -924,6 +924,21 @@ mod tests {
         Codes::new(w, h, nc, data)
     }
 
+    /// 8-bit codes that are mostly clipped (255) or black (0), channel by channel: with four
+    /// such frames about two pixels in three have no weight in some channel, so the merge's
+    /// no-weight fallback (the shortest or longest frame's value) is exercised everywhere.
+    fn extreme_codes(w: usize, h: usize, nc: usize, seed: u64) -> Codes {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let data = (0..w * h * nc)
+            .map(|_| match rng.gen_range(0..20) {
+                0..=8 => 255u8,
+                9..=17 => 0,
+                _ => rng.gen(),
+            })
+            .collect();
+        Codes::new(w, h, nc, CodeData::U8(data))
+    }
+
     fn gamma_curve(nc: usize) -> ResponseCurve {
         let mut t = [0.0; 256];
         for (z, v) in t.iter_mut().enumerate() {
@@ -1014,9 +1029,16 @@ mod tests {
             },
         ];
         let exposures = [0.25, 1.0, 4.0, 16.0];
-        for (nc, bits) in [(3, 8), (1, 16)] {
+        for (nc, bits, extreme) in [(3, 8, false), (1, 16, false), (3, 8, true)] {
             let codes: Vec<Codes> = (0..4)
-                .map(|i| random_codes(61, 47, nc, bits, i as u64 + 10 * bits as u64))
+                .map(|i| {
+                    let seed = i as u64 + 10 * bits as u64;
+                    if extreme {
+                        extreme_codes(61, 47, nc, seed)
+                    } else {
+                        random_codes(61, 47, nc, bits, seed)
+                    }
+                })
                 .collect();
             let curve = gamma_curve(nc);
             let (frames, valid): (Vec<Image>, Vec<Plane<u8>>) =
