@@ -497,6 +497,40 @@ fn hdr_image(w: usize, h: usize) -> Image {
     Image::from_planes(vec![ch(1.0), ch(2.0), ch(3.0)])
 }
 
+/// The uncompressed EXR (the default) is written by sharphdr's own scan-line loop under the
+/// exr crate's header: the file is the crate's own writer's, byte for byte, in half and in
+/// f32, for RGB and grey, with attributes (including values half rounds, NaN and infinity).
+#[test]
+fn uncompressed_exr_is_the_exr_crates_bytes() {
+    use exr::compression::Compression as C;
+    let dir = tempfile::tempdir().unwrap();
+    let mut rgb = hdr_image(37, 23);
+    rgb.channels[1].data_mut()[5] = f32::NAN;
+    rgb.channels[2].data_mut()[7] = f32::INFINITY;
+    rgb.channels[0].data_mut()[9] = 1e6; // above half's range
+    let grey = Image::from_planes(vec![rgb.channels[1].clone()]);
+    for (name, img) in [("rgb", &rgb), ("grey", &grey)] {
+        for float32 in [false, true] {
+            let opts = WriteOptions {
+                float32,
+                attributes: vec![
+                    ("software".into(), "sharphdr test".into()),
+                    ("exposures".into(), "1/8 1 8".into()),
+                    ("seed".into(), "7".into()),
+                ],
+                compression: io::ExrCompression::None,
+            };
+            let a = dir.path().join(format!("{name}-{float32}-direct.exr"));
+            let b = dir.path().join(format!("{name}-{float32}-crate.exr"));
+            io::write::write_exr_with(&a, img, &opts, C::Uncompressed).unwrap();
+            io::write::write_exr_crate(&b, img, &opts, C::Uncompressed).unwrap();
+            let (a, b) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+            assert!(a.len() > 37 * 23 * 3 * 2, "{name} {float32}");
+            assert!(a == b, "{name} float32={float32}: the bytes differ");
+        }
+    }
+}
+
 #[test]
 fn exr_round_trips_half_and_float_with_attributes() {
     let dir = tempfile::tempdir().unwrap();

@@ -220,6 +220,28 @@ pub fn write_exr_with(
     opts: &WriteOptions,
     compression: exr::compression::Compression,
 ) -> Result<()> {
+    write_exr_impl(tmp, img, opts, compression, false)
+}
+
+/// [`write_exr_with`] entirely through the exr crate's image writer, also when uncompressed
+/// (public for the test that the direct uncompressed path writes the same bytes).
+#[doc(hidden)]
+pub fn write_exr_crate(
+    tmp: &Path,
+    img: &Image,
+    opts: &WriteOptions,
+    compression: exr::compression::Compression,
+) -> Result<()> {
+    write_exr_impl(tmp, img, opts, compression, true)
+}
+
+fn write_exr_impl(
+    tmp: &Path,
+    img: &Image,
+    opts: &WriteOptions,
+    compression: exr::compression::Compression,
+    crate_path: bool,
+) -> Result<()> {
     use exr::image::{AnyChannel, AnyChannels, Encoding, FlatSamples, Layer};
     use exr::meta::attribute::AttributeValue;
     use exr::meta::header::LayerAttributes;
@@ -227,8 +249,17 @@ pub fn write_exr_with(
 
     let (w, h) = (img.width(), img.height());
     let planes = rgb_planes(img);
+    // the direct uncompressed path below takes only the header from this image: its
+    // channels carry no samples then
+    let direct = compression == exr::compression::Compression::Uncompressed && !crate_path;
     let samples = |p: &[f32]| -> FlatSamples {
-        if opts.float32 {
+        if direct {
+            if opts.float32 {
+                FlatSamples::F32(Vec::new())
+            } else {
+                FlatSamples::F16(Vec::new())
+            }
+        } else if opts.float32 {
             FlatSamples::F32(p.to_vec())
         } else {
             let mut v = vec![half::f16::ZERO; p.len()];
@@ -276,14 +307,65 @@ pub fn write_exr_with(
             AttributeValue::TextVector(packed),
         );
     }
-    use exr::image::write::WritableImage;
-    image.write().to_file(tmp).map_err(|e| match e {
+    let exr_err = |e: exr::error::Error| match e {
         exr::error::Error::Io(io) => Error::io(tmp, io),
         e => Error::io(
             tmp,
             std::io::Error::other(format!("cannot write OpenEXR: {e}")),
         ),
-    })
+    };
+    use exr::image::write::WritableImage;
+    if direct {
+        // the header from the crate (the same bytes as its own writer), the scan lines made
+        // here: one line per chunk, the channels in the header's (alphabetical) order, each
+        // row's samples little-endian; the crate's generic block path spent ~20 of its ~30 ms
+        // on the big case packing these bytes sample by sample
+        let headers = image.write().infer_meta_data();
+        let order: Vec<usize> = headers[0]
+            .channels
+            .list
+            .iter()
+            .map(|c| match c.name.to_string().as_str() {
+                "R" => 0,
+                "G" => 1,
+                _ => 2,
+            })
+            .collect();
+        let bytes_per = if opts.float32 { 4 } else { 2 };
+        let file = std::fs::File::create(tmp).map_err(|e| Error::io(tmp, e))?;
+        let writer = std::io::BufWriter::with_capacity(1 << 20, file);
+        return exr::block::write(writer, headers, true, |_, cw| {
+            use exr::block::chunk::{Chunk, CompressedBlock, CompressedScanLineBlock};
+            use exr::block::writer::ChunksWriter;
+            let mut h16 = vec![half::f16::ZERO; w];
+            for y in 0..h {
+                let mut px = Vec::with_capacity(3 * w * bytes_per);
+                for &c in &order {
+                    let row = &planes[c][y * w..(y + 1) * w];
+                    if opts.float32 {
+                        px.extend(row.iter().flat_map(|v| v.to_le_bytes()));
+                    } else {
+                        h16.convert_from_f32_slice(row);
+                        px.extend(h16.iter().flat_map(|v| v.to_le_bytes()));
+                    }
+                }
+                let block = CompressedScanLineBlock {
+                    y_coordinate: y as i32,
+                    compressed_pixels_le: px,
+                };
+                cw.write_chunk(
+                    y,
+                    Chunk {
+                        layer_index: 0,
+                        compressed_block: CompressedBlock::ScanLine(block),
+                    },
+                )?;
+            }
+            Ok(())
+        })
+        .map_err(exr_err);
+    }
+    image.write().to_file(tmp).map_err(exr_err)
 }
 
 /// Largest value an RGBE pixel holds here (mantissa 255, exponent 127).
