@@ -428,14 +428,21 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let deblur = settings.stages.deblur.then(|| settings.deblur.clone());
 
     let t_start = Instant::now();
-    let t0 = Instant::now();
     let max_memory = crate::batch::parse_bytes(&a.max_memory).ok_or_else(|| {
         usage(format!(
             "--max-memory {:?}: expected a byte count such as 4GiB or 512M",
             a.max_memory
         ))
     })?;
-    let bracket = io::decode::load_bracket_within(
+    // the motions are estimated while the frames decode (the same estimates as the
+    // pipeline's own, see pipeline::load_and_align), unless they are given or not wanted
+    let align_request = (settings.stages.align && a.alignment_in.is_none()).then(|| {
+        sharphdr::pipeline::AlignRequest {
+            params: settings.align.clone(),
+            reference: a.reference,
+        }
+    });
+    let loaded = sharphdr::pipeline::load_and_align(
         &a.images,
         times.as_deref(),
         &io::Limits {
@@ -444,9 +451,13 @@ pub fn run(a: Args) -> Result<(), Failure> {
         },
         Some(max_memory),
         settings.stages.deblur,
+        align_request.as_ref(),
+        &crate::signal::cancel(),
     )?;
     crate::signal::check()?;
-    let decode_ms = t0.elapsed().as_secs_f64() * 1e3;
+    let bracket = loaded.bracket;
+    // decode: until the last frame was decoded; align: the estimates' time after it
+    let (decode_ms, early_align_ms) = (loaded.decode_ms, loaded.align_ms);
     rep.record("decode", decode_ms);
     let frames_x = crate::extras::frame_infos(&bracket);
 
@@ -493,7 +504,13 @@ pub fn run(a: Args) -> Result<(), Failure> {
     };
     let alignment_in = match &a.alignment_in {
         Some(p) => Some(read_alignment(p, &bracket)?),
-        None => None,
+        None => loaded.alignment,
+    };
+    // the estimates made while loading are for their own reference (the same rule as below)
+    let reference = if alignment_in.is_some() && a.alignment_in.is_none() {
+        Some(loaded.reference)
+    } else {
+        reference
     };
     let kernels_in = match &a.kernels_in {
         Some(p) => Some(read_kernels(p, bracket.frames().len())?),
@@ -514,8 +531,14 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let exifs: Vec<Option<sharphdr::ExifInfo>> =
         bracket.frames().iter().map(|f| f.exif.clone()).collect();
     let cancel = crate::signal::cancel();
+    if early_align_ms > 0.0 {
+        rep.record("align", early_align_ms);
+    }
     let mut rec =
         sharphdr::pipeline::reconstruct_with(bracket, &params, &mut rep.callback(), &cancel)?;
+    if let Some(t) = rec.timings.iter_mut().find(|t| t.0 == "align") {
+        t.1 += early_align_ms;
+    }
 
     let t0 = Instant::now();
     let attributes = vec![

@@ -10,6 +10,9 @@ use crate::progress::{Cancel, Event, Stage};
 use crate::response::{self, ResponseCurve, ResponseParams};
 use std::time::Instant;
 
+mod overlap;
+pub use overlap::{load_and_align, AlignRequest, Loaded};
+
 /// Parameters of [`reconstruct`].
 #[derive(Clone, Debug, Default)]
 pub struct Params {

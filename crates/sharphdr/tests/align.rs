@@ -584,3 +584,112 @@ fn a_prepared_reference_gives_the_same_estimates() {
         assert_eq!(a, b);
     }
 }
+
+/// `pipeline::load_and_align` (motions estimated while the frames decode) gives the bracket
+/// of `io::load_bracket` and the motions `reconstruct` estimates itself, bit for bit, for
+/// the default and a chosen reference, on one and two threads, files in any order (the
+/// shipped sample: its shortest frame is chained to its neighbour); a failing file gives the
+/// plain loader's error.
+#[test]
+fn load_and_align_is_load_then_reconstructs_alignment() {
+    use sharphdr::io;
+    use sharphdr::pipeline::{self, AlignRequest, Params};
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../samples/stilllife");
+    let times = io::parse_times(&std::fs::read_to_string(dir.join("times.txt")).unwrap()).unwrap();
+    // file order 3, 0, 4, 1, 2
+    let perm = [3usize, 0, 4, 1, 2];
+    let paths: Vec<std::path::PathBuf> = perm
+        .iter()
+        .map(|i| dir.join(format!("frame{i}.png")))
+        .collect();
+    let times: Vec<sharphdr::Seconds> = perm.iter().map(|&i| times[i]).collect();
+    let limits = io::Limits::default();
+    let cancel = sharphdr::progress::Cancel::default();
+    for reference in [None, Some(0usize), Some(1)] {
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let req = AlignRequest {
+                params: AlignParams::default(),
+                reference,
+            };
+            let loaded = pool
+                .install(|| {
+                    pipeline::load_and_align(
+                        &paths,
+                        Some(&times),
+                        &limits,
+                        Some(8 << 30),
+                        false,
+                        Some(&req),
+                        &cancel,
+                    )
+                })
+                .unwrap();
+            let plain = io::load_bracket(&paths, Some(&times)).unwrap();
+            // the same frames, in the same (sorted) order
+            let key = |b: &sharphdr::Bracket| -> Vec<(usize, u64, Vec<f32>)> {
+                b.frames()
+                    .iter()
+                    .map(|f| {
+                        (
+                            f.index,
+                            f.exposure.to_bits(),
+                            f.codes.guide().data().to_vec(),
+                        )
+                    })
+                    .collect()
+            };
+            assert!(
+                key(&loaded.bracket) == key(&plain),
+                "{reference:?} {threads}"
+            );
+            let sorted_ref =
+                reference.map(|r| plain.frames().iter().position(|f| f.index == r).unwrap());
+            let expected_ref = sorted_ref.unwrap_or(plain.default_reference());
+            assert_eq!(loaded.reference, expected_ref);
+            let rec = pool
+                .install(|| {
+                    pipeline::reconstruct(
+                        plain,
+                        &Params {
+                            reference: sorted_ref,
+                            ..Params::default()
+                        },
+                        &mut |_| {},
+                    )
+                })
+                .unwrap();
+            let got = loaded.alignment.expect("estimated while loading");
+            assert_eq!(got, rec.alignment, "{reference:?} {threads}");
+            assert!(got.iter().any(|t| t.theta_deg != 0.0 && t.dx != 0.0));
+        }
+    }
+    // a missing file: the plain loader's error
+    let mut bad = paths.clone();
+    bad[2] = dir.join("no-such-frame.png");
+    let req = AlignRequest {
+        params: AlignParams::default(),
+        reference: None,
+    };
+    let e = pipeline::load_and_align(
+        &bad,
+        Some(&times),
+        &limits,
+        None,
+        false,
+        Some(&req),
+        &cancel,
+    )
+    .unwrap_err()
+    .to_string();
+    assert_eq!(
+        e,
+        io::load_bracket(&bad, Some(&times))
+            .unwrap_err()
+            .to_string()
+    );
+    assert!(e.contains("no-such-frame.png"), "{e}");
+}

@@ -371,6 +371,15 @@ pub fn load_frame(path: &Path, time: Option<Seconds>) -> Result<Frame> {
 
 /// [`load_frame`] with explicit size limits.
 pub fn load_frame_with(path: &Path, time: Option<Seconds>, limits: &Limits) -> Result<Frame> {
+    check_time(path, time)?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let codes = decode_compact(path, &bytes, limits)?;
+    let meta = frame_meta(path, &bytes, time)?;
+    Ok(meta.into_frame(codes))
+}
+
+/// A given time must be a positive number.
+fn check_time(path: &Path, time: Option<Seconds>) -> Result<()> {
     if let Some(t) = time {
         if !(t.0.is_finite() && t.0 > 0.0) {
             return Err(Error::InvalidParameter(format!(
@@ -380,10 +389,37 @@ pub fn load_frame_with(path: &Path, time: Option<Seconds>, limits: &Limits) -> R
             )));
         }
     }
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let codes = decode_compact(path, &bytes, limits)?;
-    let bit_depth = codes.bits();
-    let exif = parse_exif(&bytes);
+    Ok(())
+}
+
+/// A frame's file bytes and exposure metadata, before its pixels are decoded.
+pub(crate) struct FrameMeta {
+    pub(crate) path: PathBuf,
+    pub(crate) time: Seconds,
+    pub(crate) time_source: TimeSource,
+    pub(crate) exif: Option<crate::bracket::ExifInfo>,
+}
+
+impl FrameMeta {
+    /// The frame of these metadata and decoded `codes` (index 0, exposure = time).
+    pub(crate) fn into_frame(self, codes: Codes) -> Frame {
+        Frame {
+            path: self.path,
+            index: 0,
+            bit_depth: codes.bits(),
+            codes,
+            time: self.time,
+            time_source: self.time_source,
+            exposure: self.time.0,
+            exif: self.exif,
+        }
+    }
+}
+
+/// The time (given, else from the EXIF in `bytes`) and EXIF of the file `path`; errors as
+/// [`load_frame_with`]'s after decoding.
+fn frame_meta(path: &Path, bytes: &[u8], time: Option<Seconds>) -> Result<FrameMeta> {
+    let exif = parse_exif(bytes);
     let (time, time_source, exif) = match (time, exif) {
         (Some(t), exif) => (t, TimeSource::Given, exif.ok().flatten().map(|r| r.info)),
         (None, Ok(Some(ExifRecord { info, time }))) => match time {
@@ -396,16 +432,23 @@ pub fn load_frame_with(path: &Path, time: Option<Seconds>, limits: &Limits) -> R
         (None, Ok(None)) => return Err(no_time(path, "")),
         (None, Err(why)) => return Err(no_time(path, &format!(" ({why})"))),
     };
-    Ok(Frame {
+    Ok(FrameMeta {
         path: path.to_path_buf(),
-        index: 0,
-        codes,
-        bit_depth,
         time,
         time_source,
-        exposure: time.0,
         exif,
     })
+}
+
+/// A file's bytes and metadata read, its pixels not yet decoded ([`decode_compact`] of the
+/// bytes next): the first half of [`load_frame_with`], which fails on the same files but
+/// for a file that is both undecodable and without a usable time (this one then names the
+/// time).
+pub(crate) fn read_frame_meta(path: &Path, time: Option<Seconds>) -> Result<(Vec<u8>, FrameMeta)> {
+    check_time(path, time)?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let meta = frame_meta(path, &bytes, time)?;
+    Ok((bytes, meta))
 }
 
 fn no_time(path: &Path, extra: &str) -> Error {
@@ -493,28 +536,43 @@ pub fn load_bracket_within(
 
 /// Sets each frame's `exposure` from its time, aperture and ISO relative to `frames[0]`.
 fn apply_relative_exposure(frames: &mut [Frame]) {
-    let all_exif = frames.iter().all(|f| f.time_source != TimeSource::Given);
+    let e = relative_exposures(
+        &frames
+            .iter()
+            .map(|f| (f.time, f.time_source, f.exif.as_ref()))
+            .collect::<Vec<_>>(),
+    );
+    for (f, e) in frames.iter_mut().zip(e) {
+        f.exposure = e;
+    }
+}
+
+/// The relative exposures of frames of these times, time sources and EXIF (see
+/// [`load_bracket`]).
+pub(crate) fn relative_exposures(
+    frames: &[(Seconds, TimeSource, Option<&crate::bracket::ExifInfo>)],
+) -> Vec<f64> {
+    let all_exif = frames.iter().all(|f| f.1 != TimeSource::Given);
     let all = |get: fn(&crate::bracket::ExifInfo) -> Option<f64>| -> Option<Vec<f64>> {
         if !all_exif {
             return None;
         }
-        frames
-            .iter()
-            .map(|f| f.exif.as_ref().and_then(get))
-            .collect()
+        frames.iter().map(|f| f.2.and_then(get)).collect()
     };
     let isos = all(|e| e.iso);
     let fnums = all(|e| e.f_number);
-    for (i, f) in frames.iter_mut().enumerate() {
-        let mut e = f.time.0;
-        if let Some(iso) = &isos {
-            e *= iso[i] / iso[0];
-        }
-        if let Some(fnum) = &fnums {
-            e *= (fnum[0] / fnum[i]).powi(2);
-        }
-        f.exposure = e;
-    }
+    (0..frames.len())
+        .map(|i| {
+            let mut e = frames[i].0 .0;
+            if let Some(iso) = &isos {
+                e *= iso[i] / iso[0];
+            }
+            if let Some(fnum) = &fnums {
+                e *= (fnum[0] / fnum[i]).powi(2);
+            }
+            e
+        })
+        .collect()
 }
 
 #[cfg(test)]
