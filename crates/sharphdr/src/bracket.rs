@@ -173,6 +173,12 @@ impl Bracket {
     }
     /// The default reference: the middle exposure (index `len / 2` in sorted order).
     pub fn default_reference(&self) -> usize {
-        self.frames.len() / 2
+        default_reference_of(self.frames.len())
     }
+}
+
+/// [`Bracket::default_reference`] of a bracket of `n` frames (sorted position), before the
+/// bracket is built.
+pub(crate) fn default_reference_of(n: usize) -> usize {
+    n / 2
 }

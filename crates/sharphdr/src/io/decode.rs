@@ -516,22 +516,26 @@ pub fn load_bracket_within(
     if let (Some(budget), false) = (max_memory, paths.is_empty()) {
         let heads: Vec<Result<Header>> = paths.par_iter().map(|p| probe(p, limits)).collect();
         let heads = heads.into_iter().collect::<Result<Vec<Header>>>()?;
-        // the largest frame stands for all (frames of different sizes are refused later)
-        let big = heads
-            .iter()
-            .max_by_key(|h| h.decoded_bytes())
-            .copied()
-            .unwrap_or(heads[0]);
-        let shape = crate::pipeline::Shape {
-            width: big.width,
-            height: big.height,
-            channels: big.channels,
-            bits: big.bits,
-            frames: heads.len(),
-        };
-        crate::pipeline::check_budget(&shape, deblur, budget)?;
+        crate::pipeline::check_budget(&bracket_shape(&heads), deblur, budget)?;
     }
     load_bracket_with(paths, times, limits)
+}
+
+/// The shape of a bracket of frames with these (non-empty) headers, for the memory
+/// estimate: the largest frame stands for all (frames of different sizes are refused later).
+pub(crate) fn bracket_shape(heads: &[Header]) -> crate::pipeline::Shape {
+    let big = heads
+        .iter()
+        .max_by_key(|h| h.decoded_bytes())
+        .copied()
+        .unwrap_or(heads[0]);
+    crate::pipeline::Shape {
+        width: big.width,
+        height: big.height,
+        channels: big.channels,
+        bits: big.bits,
+        frames: heads.len(),
+    }
 }
 
 /// Sets each frame's `exposure` from its time, aperture and ISO relative to `frames[0]`.

@@ -9,7 +9,7 @@
 //! frames as [`super::reconstruct`]'s own, so the motions are the same, bit for bit, in any
 //! schedule.
 
-use super::{memory_need, Shape};
+use super::memory_need;
 use crate::align::{self, AlignParams, Transform};
 use crate::bracket::{Bracket, Seconds};
 use crate::error::{Error, Result};
@@ -63,7 +63,7 @@ pub fn load_and_align(
     cancel: &Cancel,
 ) -> Result<Loaded> {
     let t0 = Instant::now();
-    let plain = |t0: Instant| -> Result<Loaded> {
+    let plain = || -> Result<Loaded> {
         let bracket = decode::load_bracket_within(paths, times, limits, max_memory, deblur)?;
         let reference = bracket.default_reference();
         Ok(Loaded {
@@ -75,10 +75,10 @@ pub fn load_and_align(
         })
     };
     let Some(req) = align else {
-        return plain(t0);
+        return plain();
     };
     if paths.len() < 2 || times.is_some_and(|t| t.len() != paths.len()) {
-        return plain(t0);
+        return plain();
     }
     // every file's bytes and time first (cheap): the exposures give the order and so which
     // frame each estimate needs; any failure goes the plain way, for its exact error
@@ -89,12 +89,7 @@ pub fn load_and_align(
         .map(|(i, p)| decode::read_frame_meta(p, times.map(|t| t[i])))
         .collect();
     let Ok(metas) = metas.into_iter().collect::<Result<Vec<_>>>() else {
-        return plain(t0);
-    };
-    let heads: Vec<Result<decode::Header>> =
-        paths.par_iter().map(|p| decode::probe(p, limits)).collect();
-    let Ok(heads) = heads.into_iter().collect::<Result<Vec<_>>>() else {
-        return plain(t0);
+        return plain();
     };
     let n = paths.len();
     let (bytes, metas): (Vec<Vec<u8>>, Vec<FrameMeta>) = metas.into_iter().unzip();
@@ -106,20 +101,13 @@ pub fn load_and_align(
     );
     // the budget: the plain path's refusal, and room for the estimates beside the decoding
     if let Some(budget) = max_memory {
-        let big = heads
-            .iter()
-            .max_by_key(|h| h.decoded_bytes())
-            .copied()
-            .unwrap_or(heads[0]);
-        let shape = Shape {
-            width: big.width,
-            height: big.height,
-            channels: big.channels,
-            bits: big.bits,
-            frames: n,
+        let heads: Vec<Result<decode::Header>> =
+            paths.par_iter().map(|p| decode::probe(p, limits)).collect();
+        let Ok(heads) = heads.into_iter().collect::<Result<Vec<_>>>() else {
+            return plain();
         };
-        if memory_need(&shape, deblur, n) > budget {
-            return plain(t0);
+        if memory_need(&decode::bracket_shape(&heads), deblur, n) > budget {
+            return plain();
         }
     }
     // the bracket's order (a stable sort by exposure, as Bracket::new): sorted position s
@@ -127,10 +115,10 @@ pub fn load_and_align(
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&a, &b| exposures[a].total_cmp(&exposures[b]));
     let reference = match req.reference {
-        None => n / 2,
+        None => crate::bracket::default_reference_of(n),
         Some(r) => match order.iter().position(|&i| i == r) {
             Some(s) => s,
-            None => return plain(t0),
+            None => return plain(),
         },
     };
 
