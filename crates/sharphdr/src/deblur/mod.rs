@@ -1544,6 +1544,30 @@ fn default_method(
         }
     }
 
+    // the result in the reference photo's geometry: E and every kernel moved together by one
+    // whole-pixel shift (their products unchanged) so that the reference frame's kernel has
+    // its centroid at the centre. The loop's re-centring puts the kernels' mean centroid
+    // there instead, which leaves E wherever the frames' alignment to the blurred reference
+    // anchored it (on dev memorial-levin5, 5 px from the truth's geometry); the merge, which
+    // the guard compares E with and the final solve starts from, is in the reference's
+    // geometry (every frame aligned to it). On the dev brackets: memorial-levin5 +0.86 dB
+    // PSNR-mu, memorial-camera3 +0.20, MtTamWest-levin5 -0.10, the rest unchanged. (Reading
+    // the loop-geometry solve out shifted instead, started from the merge 1-2 px off it,
+    // lost up to 1.4 dB there.)
+    {
+        let (rx, ry) = kernels[input.reference].centroid();
+        let (sx, sy) = (
+            -(rx - r as f64).round() as isize,
+            -(ry - r as f64).round() as isize,
+        );
+        if sx != 0 || sy != 0 {
+            for k in kernels.iter_mut() {
+                *k = k.shifted(sx, sy);
+            }
+            // as in the loop: K' = K shifted by s, E' = E shifted by -s
+            e = roll(&e, gw, gh, -sx, -sy);
+        }
+    }
     // the loop's radiance against the merge on the crop's image pixels
     let crop_low_frequency_change = {
         let (x0, y0) = (cx as isize - crop.win.x0, cy as isize - crop.win.y0);
