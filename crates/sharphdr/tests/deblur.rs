@@ -205,7 +205,7 @@ fn errors(img: &Image, truth: &Image, border: usize) -> (f64, f64) {
 /// evaluation's scorer registers (by up to 4 px). A blind result's geometry is fixed by the
 /// estimated reference kernel's centroid rounded to a whole pixel, and the truth's kernels
 /// are centred only to the nearest pixel (`levin`), so the two can differ by one pixel that
-/// says nothing about the deblurring (here it cost 5 dB PSNR-mu unregistered).
+/// says nothing about the deblurring (here it cost 4.5 dB PSNR-mu unregistered).
 fn errors_registered(img: &Image, truth: &Image, border: usize) -> (f64, f64) {
     let mut best = (f64::NAN, f64::MIN);
     for dy in -1isize..=1 {
@@ -298,8 +298,8 @@ fn end_to_end_sharpens_a_blurred_bracket() {
     }
     // measured: merge 21.9 dB / 1.00 stops, deblurred 27.2 dB / 0.55 stops at the best
     // registration, one pixel up (27.4 dB / 0.54 unregistered before the result was put in the
-    // reference's geometry; 31.1 dB when this test was written, before the guards and
-    // thresholds tuned on the evaluation brackets); +5 dB and -0.2 stops are clear of noise
+    // reference's geometry; this comment said 31.1 dB from when the test was written, and the
+    // figure had not been re-measured since); +5 dB and -0.2 stops are clear of noise
     // (seeded) and fail if any kernel or the latent step regresses materially
     assert!(l1 < l0 - 0.2, "log2 rmse {l1} vs merge {l0}");
     assert!(p1 > p0 + 5.0, "psnr-mu {p1} vs merge {p0}");

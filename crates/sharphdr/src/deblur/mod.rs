@@ -1195,6 +1195,25 @@ fn transpose(v: &[f32], w: usize, h: usize) -> Vec<f32> {
     out
 }
 
+/// Moves every kernel and the grid image `e` (`gw x gh`) together so that the kernel-space
+/// point `offset` (pixels from the kernels' centre) comes to the centre, to the nearest whole
+/// pixel: each kernel shifted by s = -round(offset) and `e` by -s, so that K' * E' = K * E.
+fn move_together(
+    kernels: &mut [Kernel],
+    e: &mut Vec<f32>,
+    gw: usize,
+    gh: usize,
+    offset: (f64, f64),
+) {
+    let (sx, sy) = (-offset.0.round() as isize, -offset.1.round() as isize);
+    if sx != 0 || sy != 0 {
+        for k in kernels.iter_mut() {
+            *k = k.shifted(sx, sy);
+        }
+        *e = roll(e, gw, gh, -sx, -sy);
+    }
+}
+
 /// Rolls a grid image by an integer shift (circular).
 fn roll(v: &[f32], w: usize, h: usize, dx: isize, dy: isize) -> Vec<f32> {
     let mut out = vec![0.0; v.len()];
@@ -1500,17 +1519,7 @@ fn default_method(
             mx += x - r as f64;
             my += y - r as f64;
         }
-        let (sx, sy) = (
-            -(mx / n as f64).round() as isize,
-            -(my / n as f64).round() as isize,
-        );
-        if sx != 0 || sy != 0 {
-            for k in kernels.iter_mut() {
-                *k = k.shifted(sx, sy);
-            }
-            // K' = K shifted by s, so E' = E shifted by -s keeps K' * E' = K * E
-            e = roll(&e, gw, gh, -sx, -sy);
-        }
+        move_together(&mut kernels, &mut e, gw, gh, (mx / n as f64, my / n as f64));
         // latent step on the crop, every frame
         let e_old = e.clone();
         let energy = latent_crop(&order, &kernels, &mut e);
@@ -1554,20 +1563,8 @@ fn default_method(
     // PSNR-mu, memorial-camera3 +0.20, MtTamWest-levin5 -0.10, the rest unchanged. (Reading
     // the loop-geometry solve out shifted instead, started from the merge 1-2 px off it,
     // lost up to 1.4 dB there.)
-    {
-        let (rx, ry) = kernels[input.reference].centroid();
-        let (sx, sy) = (
-            -(rx - r as f64).round() as isize,
-            -(ry - r as f64).round() as isize,
-        );
-        if sx != 0 || sy != 0 {
-            for k in kernels.iter_mut() {
-                *k = k.shifted(sx, sy);
-            }
-            // as in the loop: K' = K shifted by s, E' = E shifted by -s
-            e = roll(&e, gw, gh, -sx, -sy);
-        }
-    }
+    let (rx, ry) = kernels[input.reference].centroid();
+    move_together(&mut kernels, &mut e, gw, gh, (rx - r as f64, ry - r as f64));
     // the loop's radiance against the merge on the crop's image pixels
     let crop_low_frequency_change = {
         let (x0, y0) = (cx as isize - crop.win.x0, cy as isize - crop.win.y0);
