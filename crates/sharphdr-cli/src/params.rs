@@ -303,6 +303,12 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
          of the paper method, once after the final solve of the default one",
     ),
     (
+        "deblur.refine_motion",
+        "bool",
+        "true|false",
+        "after a first run, re-fit each frame's motion against the reference with its kernels (both sides blurred alike), then warp, merge and deblur again (about twice the deblurring's time)",
+    ),
+    (
         "deblur.min_kernel_radius",
         "pixels",
         ">= 0; 0 disables the test",

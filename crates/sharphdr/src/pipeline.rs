@@ -252,12 +252,36 @@ pub fn reconstruct_with(
     // change of result, and only for frames above RESPONSE_MAX_PIXELS.
     let step = response_step(w, h);
     let full = deblurring;
+    // the motions re-fitted against the kernels after a first deblurring need the unwarped
+    // frames again (DeblurParams::refine_motion): their codes are kept, where the memory
+    // budget allows it
+    let refine = match deblur_params {
+        Some(dp) => dp.refine_motion && params.kernels_in.is_none() && !params.no_align,
+        None => false,
+    };
+    let refine = refine && {
+        let extra = refine_memory(&shape);
+        let fits = params
+            .max_memory
+            .is_none_or(|b| memory_need(&shape, true, align_at_once) + extra <= b);
+        if !fits {
+            warnings.push(
+                "motion refinement skipped: keeping the frames for it is above the memory budget"
+                    .to_string(),
+            );
+        }
+        fits
+    };
     let mut warped: Vec<(Image, Plane<u8>)> = Vec::new();
     let mut compact: Vec<Codes> = Vec::new();
+    let mut kept: Vec<Codes> = Vec::new();
     if full {
         for (c, t) in codes.into_iter().zip(&alignment) {
             cancel.check()?;
             warped.push(rigid::warp_codes(&c, t));
+            if refine {
+                kept.push(c);
+            }
         }
     } else {
         compact = codes;
@@ -268,7 +292,7 @@ pub fn reconstruct_with(
         ms,
     });
     timings.push(("align", ms));
-    let (frames, valid): (Vec<Image>, Vec<Plane<u8>>) = warped.into_iter().unzip();
+    let (mut frames, mut valid): (Vec<Image>, Vec<Plane<u8>>) = warped.into_iter().unzip();
 
     // ---- response ----
     cancel.check()?;
@@ -312,7 +336,7 @@ pub fn reconstruct_with(
         stage: Stage::Merge,
         total: 1,
     });
-    let merged = if full {
+    let mut merged = if full {
         merge::merge(&frames, &valid, &exposures, &curve)?
     } else {
         merge::merge_warped(&compact, &alignment, &exposures, &curve)?
@@ -343,11 +367,53 @@ pub fn reconstruct_with(
                 reference,
                 cancel: Some(cancel),
             };
-            let out = match &params.kernels_in {
+            let mut out = match &params.kernels_in {
                 Some(given) => deblur::deblur_given(&input, given, dp, progress)?,
                 None => deblur::deblur(&input, dp, progress)?,
             };
-            timings.push(("deblur", t0.elapsed().as_secs_f64() * 1e3));
+            let mut deblur_ms = t0.elapsed().as_secs_f64() * 1e3;
+            // the motions re-fitted against the kernels, then the frames warped, merged and
+            // deblurred again under them. Also where the guard rejected the first result: on
+            // the dev brackets its kernels still bring the rotations of the rejected scenes
+            // near the truth (Desk-levin5's 0.37-0.39 degree errors to 0.01-0.06)
+            if refine {
+                let t1 = Instant::now();
+                let refined = refine_motions(
+                    &kept,
+                    &exposures,
+                    &curve,
+                    reference,
+                    &out.kernels,
+                    &alignment,
+                );
+                timings.push(("motion", t1.elapsed().as_secs_f64() * 1e3));
+                if refined != alignment {
+                    cancel.check()?;
+                    alignment = refined;
+                    drop((frames, valid));
+                    let (f2, v2): (Vec<Image>, Vec<Plane<u8>>) = kept
+                        .iter()
+                        .zip(&alignment)
+                        .map(|(c, t)| rigid::warp_codes(c, t))
+                        .unzip();
+                    (frames, valid) = (f2, v2);
+                    merged = merge::merge(&frames, &valid, &exposures, &curve)?;
+                    let t2 = Instant::now();
+                    let input = DeblurInput {
+                        frames: &frames,
+                        valid: &valid,
+                        exposures: &exposures,
+                        curve: &curve,
+                        initial: &merged.radiance,
+                        reference,
+                        cancel: Some(cancel),
+                    };
+                    out = deblur::deblur(&input, dp, progress)?;
+                    deblur_ms += t2.elapsed().as_secs_f64() * 1e3;
+                }
+            }
+            drop(kept);
+            timings.push(("deblur", deblur_ms));
             deblur_check = Some((out.low_frequency_change, out.rejected));
             response_change = Some(out.response_change);
             crop_low_frequency_change = Some(out.crop_low_frequency_change);
@@ -409,6 +475,58 @@ pub fn reconstruct_with(
         timings,
         warnings,
     })
+}
+
+/// Each frame's motion but the reference's re-fitted against the reference with the
+/// deblurring's kernels ([`deblur::motion::refine_motion`], on the guide channel of the
+/// unwarped codes, linearised by `curve`; a sample counts where its code is within 3..=247);
+/// a frame whose fit fails keeps its motion. One frame at a time (each fit is parallel
+/// inside), so that the memory held does not grow with the threads.
+fn refine_motions(
+    codes: &[Codes],
+    exposures: &[f64],
+    curve: &ResponseCurve,
+    reference: usize,
+    kernels: &[Kernel],
+    alignment: &[Transform],
+) -> Vec<Transform> {
+    use deblur::motion::{refine_motion, Linear};
+    let linear = |i: usize| -> (Plane<f32>, Vec<bool>) {
+        let c = codes[i].guide();
+        let g = codes[i].guide_index();
+        let ok = c.data().iter().map(|&z| z > 2.5 && z < 247.5).collect();
+        let e = exposures[i];
+        (c.map(|z| (curve.exposure(g, z) as f64 / e) as f32), ok)
+    };
+    let (rv, rok) = linear(reference);
+    let r = Linear {
+        values: &rv,
+        ok: &rok,
+    };
+    (0..codes.len())
+        .map(|i| {
+            if i == reference {
+                return alignment[i];
+            }
+            let (v, ok) = linear(i);
+            let f = Linear {
+                values: &v,
+                ok: &ok,
+            };
+            refine_motion(&r, &f, &kernels[reference], &kernels[i], &alignment[i])
+                .unwrap_or(alignment[i])
+        })
+        .collect()
+}
+
+/// Bytes that [`DeblurParams::refine_motion`] holds beyond [`memory_need`]'s deblurring:
+/// the compact frames kept for the second warp, and the fit's planes (two frames' linear
+/// values and masks, gradients, warps and padded convolution buffers: about 16 `f32`
+/// planes, one frame fitted at a time).
+pub fn refine_memory(shape: &Shape) -> u64 {
+    let p = shape.width as u64 * shape.height as u64;
+    let codes = shape.frames as u64 * p * shape.channels as u64 * (shape.bits as u64 / 8).max(1);
+    codes + 16 * 4 * p
 }
 
 /// The size of a bracket, for [`memory_need`].

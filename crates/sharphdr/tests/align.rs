@@ -342,6 +342,67 @@ fn evaluation_brackets() {
 const GROSS_PX: f64 = 10.0;
 const GROSS_DEG: f64 = 1.5;
 
+/// `DeblurParams::refine_motion` on an evaluation bracket (memorial-camera3, skipped when it
+/// is not built): the longest frame's rotation, 0.16 degree off the truth as the classic
+/// alignment estimates it (its blur, 17 px, differs from the reference's), comes within
+/// 0.05 degree (0.014 measured) once re-fitted against the deblurring's kernels, and its
+/// shift closer to the centroid-consistent truth (1.8 -> 0.5 px measured).
+#[test]
+fn refined_motion_on_an_evaluation_bracket() {
+    use sharphdr::deblur::DeblurParams;
+    use sharphdr::io;
+    use sharphdr::pipeline::{self, Params};
+    let case = dev_dir().join("memorial-camera3");
+    if !case.join("truth.json").is_file() {
+        eprintln!(
+            "SKIPPED: {} missing (build it with bench.py build dev)",
+            case.display()
+        );
+        return;
+    }
+    let truth: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(case.join("truth.json")).unwrap()).unwrap();
+    let frames = truth["frames"].as_array().unwrap();
+    let r = truth["reference"].as_u64().unwrap() as usize;
+    let paths: Vec<_> = frames
+        .iter()
+        .map(|f| case.join(f["file"].as_str().unwrap()))
+        .collect();
+    let run = |refine: bool| {
+        let bracket = io::load_bracket(&paths, None).unwrap();
+        let params = Params {
+            deblur: Some(DeblurParams {
+                refine_motion: refine,
+                ..DeblurParams::default()
+            }),
+            ..Params::default()
+        };
+        pipeline::reconstruct(bracket, &params, &mut |_| {}).unwrap()
+    };
+    let (plain, refined) = (run(false), run(true));
+    assert_eq!(refined.reference, r);
+    let mu_r = centroid(&frames[r]["kernel"]);
+    let error = |t: &Transform, i: usize| {
+        let f = &frames[i];
+        let th = f["theta_deg"].as_f64().unwrap();
+        let mu = centroid(&f["kernel"]);
+        let (s, c) = th.to_radians().sin_cos();
+        let cdx = f["dx"].as_f64().unwrap() + mu.0 - (c * mu_r.0 + s * mu_r.1);
+        let cdy = f["dy"].as_f64().unwrap() + mu.1 - (-s * mu_r.0 + c * mu_r.1);
+        ((t.theta_deg - th).abs(), (t.dx - cdx).hypot(t.dy - cdy))
+    };
+    let longest = frames.len() - 1;
+    let (th0, d0) = error(&plain.alignment[longest], longest);
+    let (th1, d1) = error(&refined.alignment[longest], longest);
+    assert!(th0 > 0.1, "the classic estimate's rotation error {th0}");
+    assert!(
+        th1 < 0.05,
+        "refined rotation error {th1} deg (classic {th0})"
+    );
+    assert!(d1 < d0, "refined shift error {d1} px (classic {d0})");
+    assert!(refined.timings.iter().any(|(s, _)| *s == "motion"));
+}
+
 /// Alignment time of the five-frame 2000x1500 JPEG case (`bench.py build big`), the four
 /// estimates in parallel as the pipeline runs them. Run with `--ignored --nocapture`.
 #[test]
