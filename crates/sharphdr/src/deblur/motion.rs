@@ -19,6 +19,10 @@ use rayon::prelude::*;
 const MAX_BAD_SHARE: f32 = 0.02;
 /// Fewest usable pixels, as a fraction of the frame, for a fit to be made.
 const MIN_USABLE: f64 = 0.01;
+/// The fit runs on the frames area-downscaled by the smallest integer factor that brings them
+/// to at most this many pixels (the kernels downscaled with them; the motion stays in
+/// full-resolution pixels): on the 2000x1500 speed case a factor of 2.
+const MAX_FIT_PIXELS: usize = 1_200_000;
 /// Gauss-Newton iterations at most.
 const MAX_ITERATIONS: usize = 12;
 /// A fit that moves the rotation further than this (degrees), or the shift further than the
@@ -49,20 +53,47 @@ pub fn refine_motion(
     k_frame: &Kernel,
     start: &Transform,
 ) -> Option<Transform> {
-    let (w, h) = (reference.values.width(), reference.values.height());
-    if frame.values.width() != w || frame.values.height() != h || w < 8 || h < 8 {
+    fit(reference, frame, k_ref, k_frame, start, MAX_FIT_PIXELS)
+}
+
+/// [`refine_motion`] on a working grid of at most `max_pixels`.
+fn fit(
+    reference: &Linear,
+    frame: &Linear,
+    k_ref: &Kernel,
+    k_frame: &Kernel,
+    start: &Transform,
+    max_pixels: usize,
+) -> Option<Transform> {
+    let (wf, hf) = (reference.values.width(), reference.values.height());
+    if frame.values.width() != wf || frame.values.height() != hf || wf < 8 || hf < 8 {
         return None;
     }
-    let conv_r = Convolver::new(w, h, k_ref);
-    let conv_i = Convolver::new(w, h, k_frame);
-    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    let f = (1..)
+        .find(|&f: &usize| (wf / f) * (hf / f) <= max_pixels.max(64))
+        .unwrap_or(1);
+    let grid = Grid {
+        w: wf / f,
+        h: hf / f,
+        f: f as f64,
+        cx: (wf as f64 - 1.0) / 2.0,
+        cy: (hf as f64 - 1.0) / 2.0,
+    };
+    let (w, h) = (grid.w, grid.h);
+    if w < 8 || h < 8 {
+        return None;
+    }
+    let (kr, ki) = (downscale_kernel(k_ref, f), downscale_kernel(k_frame, f));
+    let conv_r = Convolver::new(w, h, &kr);
+    let conv_i = Convolver::new(w, h, &ki);
+    let reference = downscale(reference, f);
+    let frame = downscale(frame, f);
 
     // the frame with its unmeasured samples at 0, and its gradients where both neighbours
     // are measured
-    let ok_i = frame.ok;
+    let ok_i = &frame.1;
     let src: Vec<f32> = frame
-        .values
-        .data()
+        .0
         .iter()
         .zip(ok_i)
         .map(|(&v, &o)| if o && v.is_finite() { v } else { 0.0 })
@@ -71,15 +102,14 @@ pub fn refine_motion(
 
     // the fixed side K_i * B_r and the pixels that enter the fit (at the start motion)
     let rsrc: Vec<f32> = reference
-        .values
-        .data()
+        .0
         .iter()
-        .zip(reference.ok)
+        .zip(&reference.1)
         .map(|(&v, &o)| if o && v.is_finite() { v } else { 0.0 })
         .collect();
     let target = conv_i.apply(&rsrc);
     let okf: Vec<f32> = ok_i.iter().map(|&o| if o { 1.0 } else { 0.0 }).collect();
-    let okw = warp(&okf, w, h, start, 0.0);
+    let okw = warp(&okf, &grid, start);
     let bad_i = conv_r.apply(
         &okw.iter()
             .map(|&v| if v > 0.999 { 0.0 } else { 1.0 })
@@ -87,12 +117,12 @@ pub fn refine_motion(
     );
     let bad_r = conv_i.apply(
         &reference
-            .ok
+            .1
             .iter()
             .map(|&o| if o { 0.0 } else { 1.0 })
             .collect::<Vec<_>>(),
     );
-    let margin = k_ref.size().max(k_frame.size()) + 8;
+    let margin = kr.size().max(ki.size()) + 8;
     let mask: Vec<bool> = (0..w * h)
         .map(|p| {
             let (x, y) = (p % w, p / w);
@@ -130,22 +160,28 @@ pub fn refine_motion(
             dx: q[1],
             dy: q[2],
         };
-        let pred = conv_r.apply(&warp(&src, w, h, &t, 0.0));
+        let pred = conv_r.apply(&warp(&src, &grid, &t));
         let gain = (-q[3]).exp();
         let (jt, jx, jy) = if jac {
-            let wx = warp(&gx, w, h, &t, 0.0);
-            let wy = warp(&gy, w, h, &t, 0.0);
+            // the warped gradients per working pixel; a full-resolution position moves the
+            // working one by 1/f
+            let wx = warp(&gx, &grid, &t);
+            let wy = warp(&gy, &grid, &t);
             let (s, c) = q[0].to_radians().sin_cos();
-            let deg = std::f64::consts::PI / 180.0;
+            let deg = std::f64::consts::PI / 180.0 / grid.f;
             let dth: Vec<f32> = (0..w * h)
                 .map(|p| {
-                    let (u, v) = ((p % w) as f64 - cx, (p / w) as f64 - cy);
+                    let (x, y) = grid.full(p % w, p / w);
+                    let (u, v) = (x - grid.cx, y - grid.cy);
                     let dxdt = -s * u + c * v;
                     let dydt = -c * u - s * v;
                     ((wx[p] as f64 * dxdt + wy[p] as f64 * dydt) * deg) as f32
                 })
                 .collect();
-            (conv_r.apply(&dth), conv_r.apply(&wx), conv_r.apply(&wy))
+            let inv = (1.0 / grid.f) as f32;
+            let sx: Vec<f32> = wx.iter().map(|v| v * inv).collect();
+            let sy: Vec<f32> = wy.iter().map(|v| v * inv).collect();
+            (conv_r.apply(&dth), conv_r.apply(&sx), conv_r.apply(&sy))
         } else {
             (Vec::new(), Vec::new(), Vec::new())
         };
@@ -319,27 +355,119 @@ fn gradients(v: &[f32], ok: &[bool], w: usize, h: usize) -> (Vec<f32>, Vec<f32>)
     (gx, gy)
 }
 
-/// `v` (`w x h`, the frame's geometry) resampled into the reference geometry under `t`
-/// (bilinear; `fill` outside).
-fn warp(v: &[f32], w: usize, h: usize, t: &Transform, fill: f32) -> Vec<f32> {
-    let m = crate::align::rigid::matrix(t, w, h);
-    let mut out = vec![fill; w * h];
+/// The working grid: the frames area-downscaled by `f` (`w x h` pixels; working pixel (x, y)
+/// covers full-resolution pixels `f x .. f x + f - 1`), and the full-resolution centre.
+struct Grid {
+    w: usize,
+    h: usize,
+    f: f64,
+    cx: f64,
+    cy: f64,
+}
+
+impl Grid {
+    /// The full-resolution position of working pixel (x, y)'s centre.
+    fn full(&self, x: usize, y: usize) -> (f64, f64) {
+        (
+            (x as f64 + 0.5) * self.f - 0.5,
+            (y as f64 + 0.5) * self.f - 0.5,
+        )
+    }
+}
+
+/// `v` (working grid, the frame's geometry) resampled into the reference geometry under `t`
+/// (full-resolution convention; bilinear, 0 outside).
+fn warp(v: &[f32], g: &Grid, t: &Transform) -> Vec<f32> {
+    let (w, h) = (g.w, g.h);
+    let m = crate::align::rigid::matrix(
+        t,
+        (g.cx * 2.0 + 1.0).round() as usize,
+        (g.cy * 2.0 + 1.0).round() as usize,
+    );
+    let mut out = vec![0.0f32; w * h];
     out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
         for (x, o) in row.iter_mut().enumerate() {
-            let sx = m[0] * x as f64 + m[1] * y as f64 + m[2];
-            let sy = m[3] * x as f64 + m[4] * y as f64 + m[5];
+            let (fx, fy) = g.full(x, y);
+            let sx = (m[0] * fx + m[1] * fy + m[2] + 0.5) / g.f - 0.5;
+            let sy = (m[3] * fx + m[4] * fy + m[5] + 0.5) / g.f - 0.5;
             if sx >= 0.0 && sy >= 0.0 && sx <= (w - 1) as f64 && sy <= (h - 1) as f64 {
                 let x0 = (sx.floor() as usize).min(w - 2);
                 let y0 = (sy.floor() as usize).min(h - 2);
-                let (fx, fy) = ((sx - x0 as f64) as f32, (sy - y0 as f64) as f32);
+                let (ax, ay) = ((sx - x0 as f64) as f32, (sy - y0 as f64) as f32);
                 let p = y0 * w + x0;
-                let top = v[p] + (v[p + 1] - v[p]) * fx;
-                let bot = v[p + w] + (v[p + w + 1] - v[p + w]) * fx;
-                *o = top + (bot - top) * fy;
+                let top = v[p] + (v[p + 1] - v[p]) * ax;
+                let bot = v[p + w] + (v[p + w + 1] - v[p + w]) * ax;
+                *o = top + (bot - top) * ay;
             }
         }
     });
     out
+}
+
+/// A frame area-downscaled by `f` (the mean of each `f x f` block; measured where all of
+/// the block is), the working grid's size.
+fn downscale(l: &Linear, f: usize) -> (Vec<f32>, Vec<bool>) {
+    let (wf, w, h) = (
+        l.values.width(),
+        l.values.width() / f,
+        l.values.height() / f,
+    );
+    if f == 1 {
+        return (l.values.data().to_vec(), l.ok.to_vec());
+    }
+    let d = l.values.data();
+    let mut v = vec![0.0f32; w * h];
+    let mut ok = vec![true; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (mut s, mut all) = (0.0f64, true);
+            for yy in y * f..(y + 1) * f {
+                for xx in x * f..(x + 1) * f {
+                    s += d[yy * wf + xx] as f64;
+                    all &= l.ok[yy * wf + xx];
+                }
+            }
+            v[y * w + x] = (s / (f * f) as f64) as f32;
+            ok[y * w + x] = all;
+        }
+    }
+    (v, ok)
+}
+
+/// A kernel on the working grid: each tap's offset from the centre divided by `f`, its
+/// weight shared bilinearly between the working taps around it (the sum kept).
+fn downscale_kernel(k: &Kernel, f: usize) -> Kernel {
+    if f == 1 {
+        return k.clone();
+    }
+    let r = (k.size() / 2) as f64;
+    let rl = (r / f as f64).ceil() as usize + 1;
+    let n = 2 * rl + 1;
+    let mut taps = vec![0.0f32; n * n];
+    for y in 0..k.size() {
+        for x in 0..k.size() {
+            let v = k.get(x, y);
+            if v == 0.0 {
+                continue;
+            }
+            let (u, t) = (
+                (x as f64 - r) / f as f64 + rl as f64,
+                (y as f64 - r) / f as f64 + rl as f64,
+            );
+            let (x0, y0) = (u.floor() as usize, t.floor() as usize);
+            let (ax, ay) = ((u - x0 as f64) as f32, (t - y0 as f64) as f32);
+            for (dx, dy, wgt) in [
+                (0, 0, (1.0 - ax) * (1.0 - ay)),
+                (1, 0, ax * (1.0 - ay)),
+                (0, 1, (1.0 - ax) * ay),
+                (1, 1, ax * ay),
+            ] {
+                let (xx, yy) = ((x0 + dx).min(n - 1), (y0 + dy).min(n - 1));
+                taps[yy * n + xx] += v * wgt;
+            }
+        }
+    }
+    Kernel::from_taps(n, taps)
 }
 
 /// Solves the 4x4 system `a x = b` (Gaussian elimination, partial pivoting); `None` when
@@ -459,20 +587,27 @@ mod tests {
             dx: truth.dx + 1.0,
             dy: truth.dy - 0.8,
         };
-        let got = refine_motion(
-            &Linear {
-                values: &reference,
-                ok: &all,
-            },
-            &Linear {
-                values: &frame,
-                ok: &ok,
-            },
-            &k_ref,
-            &k_frame,
-            &start,
-        )
-        .expect("a fit");
+        let at = |k_ref: &Kernel, k_frame: &Kernel, max_pixels: usize| {
+            fit(
+                &Linear {
+                    values: &reference,
+                    ok: &all,
+                },
+                &Linear {
+                    values: &frame,
+                    ok: &ok,
+                },
+                k_ref,
+                k_frame,
+                &start,
+                max_pixels,
+            )
+            .expect("a fit")
+        };
+        let got = at(&k_ref, &k_frame, w * h);
+        // on a grid downscaled by 2 (as frames over MAX_FIT_PIXELS are): 0.014 degree and
+        // 0.05 px measured on this 160 x 120 working grid
+        let half = at(&k_ref, &k_frame, w * h / 4);
         // the content's motion: shift + mu_i - A mu_r
         let r = (n / 2) as f64;
         let (mi, mr) = (k_frame.centroid(), k_ref.centroid());
@@ -485,26 +620,16 @@ mod tests {
         let dd = (got.dx - ex).hypot(got.dy - ey);
         // ignoring the blur (delta kernels), the same fit lands about 0.011 degree off here
         let d = Kernel::delta(n);
-        let plain = refine_motion(
-            &Linear {
-                values: &reference,
-                ok: &all,
-            },
-            &Linear {
-                values: &frame,
-                ok: &ok,
-            },
-            &d,
-            &d,
-            &start,
-        )
-        .expect("a fit");
+        let plain = at(&d, &d, w * h);
         let plain_dth = (plain.theta_deg - truth.theta_deg).abs();
         assert!(dth < 0.02 && dd < 0.15, "{got:?}: {dth} deg, {dd} px");
         assert!(
             plain_dth > 2.0 * dth,
             "blur ignored {plain_dth} deg, known {dth} deg"
         );
+        let hth = (half.theta_deg - truth.theta_deg).abs();
+        let hd = (half.dx - ex).hypot(half.dy - ey);
+        assert!(hth < 0.02 && hd < 0.15, "{half:?}: {hth} deg, {hd} px");
     }
 
     #[test]
