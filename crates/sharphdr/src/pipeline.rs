@@ -375,8 +375,8 @@ pub fn reconstruct_with(
             // the motions re-fitted against the kernels, then the frames warped, merged and
             // deblurred again under them. Also where the guard rejected the first result: on
             // the dev brackets its kernels still bring the rotations of the rejected scenes
-            // near the truth (Desk-levin5's 0.37-0.39 degree errors to 0.01-0.06)
-            if refine {
+            // near the truth (Desk-levin5's 0.08-0.39 degree errors to 0.00-0.05)
+            if refine && out.kernels.len() == n {
                 let t1 = Instant::now();
                 let refined = refine_motions(
                     &kept,
