@@ -44,7 +44,8 @@ pub struct Linear<'a> {
 /// [`MAX_BAD_SHARE`]), and returns it with the shift read at the kernels' centroids: the
 /// motion of the frame's content (`shift + mu_i - A mu_r`, `mu` a kernel's centroid from its
 /// centre), the convention the classic alignment estimates and the one the kernels then
-/// come out centred in. `None` when under 1 % of the frame is usable, when the fit fails,
+/// come out centred in. `None` when the two differ in size (or a mask in length), when
+/// under 1 % of the frame is usable, when the fit fails,
 /// or when it moves the motion further than [`MAX_ROTATION_CHANGE`] or the kernels' side.
 pub fn refine_motion(
     reference: &Linear,
@@ -66,7 +67,13 @@ fn fit(
     max_pixels: usize,
 ) -> Option<Transform> {
     let (wf, hf) = (reference.values.width(), reference.values.height());
-    if frame.values.width() != wf || frame.values.height() != hf || wf < 8 || hf < 8 {
+    if frame.values.width() != wf
+        || frame.values.height() != hf
+        || wf < 8
+        || hf < 8
+        || reference.ok.len() != wf * hf
+        || frame.ok.len() != wf * hf
+    {
         return None;
     }
     let f = (1..)
