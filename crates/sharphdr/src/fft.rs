@@ -432,19 +432,45 @@ pub fn multiply(a: &mut [C32], b: &[C32], conj_b: bool) {
 /// (odd `ksize`, row-major), by FFT on a zero-padded fast-size grid:
 /// `out(x, y) = sum_{u,v} k(u, v) img(x - u + r, y - v + r)`, `r = ksize / 2`.
 pub fn convolve_same(img: &Plane<f32>, kernel: &[f32], ksize: usize) -> Plane<f32> {
-    let (w, h) = (img.width(), img.height());
-    let r = ksize / 2;
-    let pw = next_fast_len(w + 2 * r).max(ksize);
-    let ph = next_fast_len(h + 2 * r).max(ksize);
-    let fft = Fft2::new(pw, ph);
-    let mut buf = vec![0.0f32; pw * ph];
-    for y in 0..h {
-        buf[y * pw..y * pw + w].copy_from_slice(img.row(y));
+    let c = SameConvolver::new(img.width(), img.height(), kernel, ksize);
+    Plane::from_vec(img.width(), img.height(), c.apply(img.data()))
+}
+
+/// [`convolve_same`] with one kernel for many `w x h` images: the plan and the kernel's
+/// spectrum made once.
+pub struct SameConvolver {
+    fft: Fft2,
+    spec: Vec<C32>,
+    w: usize,
+    h: usize,
+}
+
+impl SameConvolver {
+    /// For `w x h` images and a `ksize x ksize` kernel (odd `ksize`, row-major).
+    pub fn new(w: usize, h: usize, kernel: &[f32], ksize: usize) -> Self {
+        let r = ksize / 2;
+        let pw = next_fast_len(w + 2 * r).max(ksize);
+        let ph = next_fast_len(h + 2 * r).max(ksize);
+        let fft = Fft2::new(pw, ph);
+        let spec = fft.kernel_spectrum(kernel, ksize);
+        SameConvolver { fft, spec, w, h }
     }
-    let ks = fft.kernel_spectrum(kernel, ksize);
-    let mut out = vec![0.0f32; pw * ph];
-    fft.convolve_with(&buf, &ks, false, &mut out);
-    Plane::from_fn(w, h, |x, y| out[y * pw + x])
+
+    /// The convolution of the row-major `w x h` image `v`.
+    pub fn apply(&self, v: &[f32]) -> Vec<f32> {
+        let (w, pw) = (self.w, self.fft.width());
+        let mut buf = vec![0.0f32; pw * self.fft.height()];
+        for y in 0..self.h {
+            buf[y * pw..y * pw + w].copy_from_slice(&v[y * w..(y + 1) * w]);
+        }
+        let mut out = vec![0.0f32; buf.len()];
+        self.fft.convolve_with(&buf, &self.spec, false, &mut out);
+        let mut res = vec![0.0f32; w * self.h];
+        for y in 0..self.h {
+            res[y * w..(y + 1) * w].copy_from_slice(&out[y * pw..y * pw + w]);
+        }
+        res
+    }
 }
 
 /// The same convolution as [`convolve_same`], computed directly (O(w h k^2); for tests).

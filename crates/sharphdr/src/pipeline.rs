@@ -357,26 +357,33 @@ pub fn reconstruct_with(
     let (radiance, classic, curve, kernels, iterations) = match deblur_params {
         None => (merged.radiance, None, curve, Vec::new(), Vec::new()),
         Some(dp) => {
-            let t0 = Instant::now();
-            let input = DeblurInput {
-                frames: &frames,
-                valid: &valid,
-                exposures: &exposures,
-                curve: &curve,
-                initial: &merged.radiance,
-                reference,
-                cancel: Some(cancel),
-            };
-            let mut out = match &params.kernels_in {
-                Some(given) => deblur::deblur_given(&input, given, dp, progress)?,
-                None => deblur::deblur(&input, dp, progress)?,
-            };
-            let mut deblur_ms = t0.elapsed().as_secs_f64() * 1e3;
-            // the motions re-fitted against the kernels, then the frames warped, merged and
-            // deblurred again under them. Also where the guard rejected the first result: on
-            // the dev brackets its kernels still bring the rotations of the rejected scenes
-            // near the truth (Desk-levin5's 0.08-0.39 degree errors to 0.00-0.05)
-            if refine && out.kernels.len() == n {
+            // with `refine`, a second pass: the motions re-fitted against the first pass's
+            // kernels, then the frames warped, merged and deblurred again under them. Also
+            // where the guard rejected the first result: on the dev brackets its kernels
+            // still bring the rotations of the rejected scenes near the truth (Desk-levin5's
+            // 0.08-0.39 degree errors to 0.00-0.05)
+            let mut deblur_ms = 0.0;
+            let mut first = true;
+            let out = loop {
+                let t0 = Instant::now();
+                let input = DeblurInput {
+                    frames: &frames,
+                    valid: &valid,
+                    exposures: &exposures,
+                    curve: &curve,
+                    initial: &merged.radiance,
+                    reference,
+                    cancel: Some(cancel),
+                };
+                let out = match &params.kernels_in {
+                    Some(given) => deblur::deblur_given(&input, given, dp, progress)?,
+                    None => deblur::deblur(&input, dp, progress)?,
+                };
+                deblur_ms += t0.elapsed().as_secs_f64() * 1e3;
+                if !(first && refine && out.kernels.len() == n) {
+                    break out;
+                }
+                first = false;
                 let t1 = Instant::now();
                 let refined = refine_motions(
                     &kept,
@@ -387,31 +394,19 @@ pub fn reconstruct_with(
                     &alignment,
                 );
                 timings.push(("motion", t1.elapsed().as_secs_f64() * 1e3));
-                if refined != alignment {
-                    cancel.check()?;
-                    alignment = refined;
-                    drop((frames, valid));
-                    let (f2, v2): (Vec<Image>, Vec<Plane<u8>>) = kept
-                        .iter()
-                        .zip(&alignment)
-                        .map(|(c, t)| rigid::warp_codes(c, t))
-                        .unzip();
-                    (frames, valid) = (f2, v2);
-                    merged = merge::merge(&frames, &valid, &exposures, &curve)?;
-                    let t2 = Instant::now();
-                    let input = DeblurInput {
-                        frames: &frames,
-                        valid: &valid,
-                        exposures: &exposures,
-                        curve: &curve,
-                        initial: &merged.radiance,
-                        reference,
-                        cancel: Some(cancel),
-                    };
-                    out = deblur::deblur(&input, dp, progress)?;
-                    deblur_ms += t2.elapsed().as_secs_f64() * 1e3;
+                if refined == alignment {
+                    break out;
                 }
-            }
+                cancel.check()?;
+                alignment = refined;
+                drop((frames, valid));
+                (frames, valid) = kept
+                    .iter()
+                    .zip(&alignment)
+                    .map(|(c, t)| rigid::warp_codes(c, t))
+                    .unzip();
+                merged = merge::merge(&frames, &valid, &exposures, &curve)?;
+            };
             drop(kept);
             timings.push(("deblur", deblur_ms));
             deblur_check = Some((out.low_frequency_change, out.rejected));

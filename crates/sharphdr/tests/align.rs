@@ -224,6 +224,17 @@ fn centroid(k: &serde_json::Value) -> (f64, f64) {
     (sx / s - (n - 1.0) / 2.0, sy / s - (n - 1.0) / 2.0)
 }
 
+/// The centroid-consistent truth of a frame's shift (`truth.json` frame `f`, the reference
+/// kernel's centroid `mu_r`): where its blurred content sits, `(dx, dy) + mu - A mu_r`.
+fn content_shift(f: &serde_json::Value, mu_r: (f64, f64)) -> (f64, f64) {
+    let mu = centroid(&f["kernel"]);
+    let (s, c) = f["theta_deg"].as_f64().unwrap().to_radians().sin_cos();
+    (
+        f["dx"].as_f64().unwrap() + mu.0 - (c * mu_r.0 + s * mu_r.1),
+        f["dy"].as_f64().unwrap() + mu.1 - (-s * mu_r.0 + c * mu_r.1),
+    )
+}
+
 fn green(path: &std::path::Path) -> Plane<f32> {
     let img = image::open(path)
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
@@ -308,10 +319,7 @@ fn evaluation_brackets() {
                 f["dy"].as_f64().unwrap(),
                 f["theta_deg"].as_f64().unwrap(),
             );
-            let mu = centroid(&f["kernel"]);
-            let (s, c) = th.to_radians().sin_cos();
-            let cdx = dx + mu.0 - (c * mu_r.0 + s * mu_r.1);
-            let cdy = dy + mu.1 - (-s * mu_r.0 + c * mu_r.1);
+            let (cdx, cdy) = content_shift(f, mu_r);
             let raw = (t.dx - dx).hypot(t.dy - dy);
             let cen = (t.dx - cdx).hypot(t.dy - cdy);
             let name = case.file_name().unwrap().to_string_lossy().to_string();
@@ -385,10 +393,7 @@ fn refined_motion_on_an_evaluation_bracket() {
     let error = |t: &Transform, i: usize| {
         let f = &frames[i];
         let th = f["theta_deg"].as_f64().unwrap();
-        let mu = centroid(&f["kernel"]);
-        let (s, c) = th.to_radians().sin_cos();
-        let cdx = f["dx"].as_f64().unwrap() + mu.0 - (c * mu_r.0 + s * mu_r.1);
-        let cdy = f["dy"].as_f64().unwrap() + mu.1 - (-s * mu_r.0 + c * mu_r.1);
+        let (cdx, cdy) = content_shift(f, mu_r);
         ((t.theta_deg - th).abs(), (t.dx - cdx).hypot(t.dy - cdy))
     };
     let longest = frames.len() - 1;

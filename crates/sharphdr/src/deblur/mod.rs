@@ -203,15 +203,15 @@ pub struct DeblurParams {
     /// step, [`Method::Default`] once, after the final full-resolution solve (its loop runs on
     /// a crop of the green channel only). Default true.
     pub refit_response: bool,
-    /// After a first run, re-fit each frame's motion against
-    /// the reference with the kernels ([`motion::refine_motion`]: both sides blurred by
-    /// `K_i * K_r`, so that a difference of blur no longer biases the fit), then warp, merge
-    /// and deblur again under the new motions ([`crate::pipeline::reconstruct`]; given
-    /// motions are refined too; not with given kernels, nor without alignment). Default false: on the ten blurred dev brackets the rotations
-    /// come within 0.05 degree of the truth on 25 of 30 frames instead of 12 (median error
-    /// 0.072 -> 0.010 degree) and the shifts within 0.5 px of the centroid-consistent truth
-    /// on 14 instead of 9, but the results' scores move by noise (PSNR-mu +0.05 dB on
-    /// average, SSIM-mu the same), for about twice the deblurring's time.
+    /// After a first run, re-fit each frame's motion against the reference with the kernels
+    /// ([`motion::refine_motion`]: both sides blurred by `K_i * K_r`, so that a difference of
+    /// blur no longer biases the fit), then warp, merge and deblur again under the new
+    /// motions ([`crate::pipeline::reconstruct`]; given motions are refined too; not with
+    /// given kernels, nor without alignment). Default false: on the ten blurred dev brackets
+    /// the rotations come within 0.05 degree of the truth on 25 of 30 frames instead of 12
+    /// (median error 0.072 -> 0.010 degree) and the shifts within 0.5 px of the
+    /// centroid-consistent truth on 14 instead of 9, but the results' scores move by noise
+    /// (PSNR-mu +0.05 dB on average, SSIM-mu the same), for about twice the deblurring's time.
     pub refine_motion: bool,
     /// Seed of the response step's sample choice.
     pub seed: u64,

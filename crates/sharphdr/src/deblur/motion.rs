@@ -10,7 +10,7 @@
 
 use super::Kernel;
 use crate::align::Transform;
-use crate::fft::{next_fast_len, Fft2, C32};
+use crate::fft::SameConvolver;
 use crate::image::Plane;
 use rayon::prelude::*;
 
@@ -91,8 +91,8 @@ fn fit(
         return None;
     }
     let (kr, ki) = (downscale_kernel(k_ref, f), downscale_kernel(k_frame, f));
-    let conv_r = Convolver::new(w, h, &kr);
-    let conv_i = Convolver::new(w, h, &ki);
+    let conv_r = SameConvolver::new(w, h, kr.data(), kr.size());
+    let conv_i = SameConvolver::new(w, h, ki.data(), ki.size());
     let reference = downscale(reference, f);
     let frame = downscale(frame, f);
 
@@ -159,39 +159,41 @@ fn fit(
     // the soft-L1 loss's scale: about a 1.4 % error at the median level
     let fscale = 0.01 * median.sqrt();
 
-    // q = (theta_deg, dx, dy, ln gain)
-    let mut q = [start.theta_deg, start.dx, start.dy, 0.0f64];
-    let eval = |q: &[f64; 4], jac: bool| -> Option<(f64, [[f64; 4]; 4], [f64; 4])> {
-        let t = Transform {
-            theta_deg: q[0],
-            dx: q[1],
-            dy: q[2],
-        };
-        let pred = conv_r.apply(&warp(&src, &grid, &t));
+    let motion = |q: &[f64; 4]| Transform {
+        theta_deg: q[0],
+        dx: q[1],
+        dy: q[2],
+    };
+    // the prediction K_r * W(frame) at q
+    let predict = |q: &[f64; 4]| conv_r.apply(&warp(&src, &grid, &motion(q)));
+    // its derivatives in theta, dx, dy (before the gain): the warped gradients per working
+    // pixel; a full-resolution position moves the working one by 1/f
+    let jacobian = |q: &[f64; 4]| -> [Vec<f32>; 3] {
+        let t = motion(q);
+        let wx = warp(&gx, &grid, &t);
+        let wy = warp(&gy, &grid, &t);
+        let (s, c) = q[0].to_radians().sin_cos();
+        let deg = std::f64::consts::PI / 180.0 / grid.f;
+        let dth: Vec<f32> = (0..w * h)
+            .map(|p| {
+                let (x, y) = grid.full(p % w, p / w);
+                let (u, v) = (x - grid.cx, y - grid.cy);
+                let dxdt = -s * u + c * v;
+                let dydt = -c * u - s * v;
+                ((wx[p] as f64 * dxdt + wy[p] as f64 * dydt) * deg) as f32
+            })
+            .collect();
+        let inv = (1.0 / grid.f) as f32;
+        let sx: Vec<f32> = wx.iter().map(|v| v * inv).collect();
+        let sy: Vec<f32> = wy.iter().map(|v| v * inv).collect();
+        [conv_r.apply(&dth), conv_r.apply(&sx), conv_r.apply(&sy)]
+    };
+    // the robust cost at q from its prediction, and with the Jacobian the normal equations
+    let sums = |q: &[f64; 4],
+                pred: &[f32],
+                jac: Option<&[Vec<f32>; 3]>|
+     -> Option<(f64, [[f64; 4]; 4], [f64; 4])> {
         let gain = (-q[3]).exp();
-        let (jt, jx, jy) = if jac {
-            // the warped gradients per working pixel; a full-resolution position moves the
-            // working one by 1/f
-            let wx = warp(&gx, &grid, &t);
-            let wy = warp(&gy, &grid, &t);
-            let (s, c) = q[0].to_radians().sin_cos();
-            let deg = std::f64::consts::PI / 180.0 / grid.f;
-            let dth: Vec<f32> = (0..w * h)
-                .map(|p| {
-                    let (x, y) = grid.full(p % w, p / w);
-                    let (u, v) = (x - grid.cx, y - grid.cy);
-                    let dxdt = -s * u + c * v;
-                    let dydt = -c * u - s * v;
-                    ((wx[p] as f64 * dxdt + wy[p] as f64 * dydt) * deg) as f32
-                })
-                .collect();
-            let inv = (1.0 / grid.f) as f32;
-            let sx: Vec<f32> = wx.iter().map(|v| v * inv).collect();
-            let sy: Vec<f32> = wy.iter().map(|v| v * inv).collect();
-            (conv_r.apply(&dth), conv_r.apply(&sx), conv_r.apply(&sy))
-        } else {
-            (Vec::new(), Vec::new(), Vec::new())
-        };
         // per row partial sums, added in row order (deterministic whatever the threads)
         let rows: Vec<(f64, [[f64; 4]; 4], [f64; 4])> = (0..h)
             .into_par_iter()
@@ -210,7 +212,7 @@ fn fit(
                     let e = (pv - rv) / sigma;
                     let z = (e / fscale).powi(2);
                     cost += 2.0 * fscale * fscale * ((1.0 + z).sqrt() - 1.0);
-                    if jac {
+                    if let Some([jt, jx, jy]) = jac {
                         let wgt = 1.0 / (1.0 + z).sqrt();
                         let j = [
                             jt[p] as f64 * gain / sigma,
@@ -244,7 +246,9 @@ fn fit(
         cost.is_finite().then_some((cost, hh, g))
     };
 
-    let (mut cost, mut hh, mut g) = eval(&q, true)?;
+    // q = (theta_deg, dx, dy, ln gain)
+    let mut q = [start.theta_deg, start.dx, start.dy, 0.0f64];
+    let (mut cost, mut hh, mut g) = sums(&q, &predict(&q), Some(&jacobian(&q)))?;
     let mut damping = 1e-3;
     for _ in 0..MAX_ITERATIONS {
         let mut a = hh;
@@ -260,13 +264,12 @@ fn fit(
             q[2] + step[2],
             q[3] + step[3],
         ];
-        match eval(&trial, false) {
+        let pred = predict(&trial);
+        match sums(&trial, &pred, None) {
             Some((c, _, _)) if c < cost => {
                 q = trial;
-                let (c2, h2, g2) = eval(&q, true)?;
-                cost = c2;
-                hh = h2;
-                g = g2;
+                // the accepted trial's prediction reused: only its Jacobian is new
+                (cost, hh, g) = sums(&q, &pred, Some(&jacobian(&q)))?;
                 damping = (damping * 0.3).max(1e-6);
                 if step[0].abs() < 1e-4 && step[1].hypot(step[2]) < 1e-3 {
                     break;
@@ -299,49 +302,6 @@ fn fit(
     ((out.theta_deg - start.theta_deg).abs() <= MAX_ROTATION_CHANGE
         && (out.dx - start.dx).hypot(out.dy - start.dy) <= side)
         .then_some(out)
-}
-
-/// Same-size linear convolution with one kernel, by FFT on a padded fast-size grid (the
-/// plan and the kernel's spectrum made once).
-struct Convolver {
-    fft: Fft2,
-    spec: Vec<C32>,
-    w: usize,
-    h: usize,
-    pw: usize,
-}
-
-impl Convolver {
-    fn new(w: usize, h: usize, k: &Kernel) -> Self {
-        let n = k.size();
-        let r = n / 2;
-        let pw = next_fast_len(w + 2 * r).max(n);
-        let ph = next_fast_len(h + 2 * r).max(n);
-        let fft = Fft2::new(pw, ph);
-        let spec = fft.kernel_spectrum(k.data(), n);
-        Convolver {
-            fft,
-            spec,
-            w,
-            h,
-            pw,
-        }
-    }
-
-    fn apply(&self, v: &[f32]) -> Vec<f32> {
-        let (w, pw) = (self.w, self.pw);
-        let mut buf = vec![0.0f32; pw * self.fft.height()];
-        for y in 0..self.h {
-            buf[y * pw..y * pw + w].copy_from_slice(&v[y * w..(y + 1) * w]);
-        }
-        let mut out = vec![0.0f32; buf.len()];
-        self.fft.convolve_with(&buf, &self.spec, false, &mut out);
-        let mut res = vec![0.0f32; w * self.h];
-        for y in 0..self.h {
-            res[y * w..(y + 1) * w].copy_from_slice(&out[y * pw..y * pw + w]);
-        }
-        res
-    }
 }
 
 /// Central differences of `v` where both neighbours are measured, else 0.
