@@ -354,7 +354,7 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
         "deblur.max_low_frequency_change",
         "stops",
         "> 0",
-        "default method: its result is rejected (the classic merge is written, with a warning) when its 16x16 block means move more than this (RMS log2) from the merge's",
+        "default method: its result is rejected (the classic merge is written, with a warning) when its 32x32 block means move more than this (RMS log2) from the merge's",
     ),
     (
         "deblur.kernel_threshold",
@@ -373,6 +373,12 @@ pub const DOCS: &[(&str, &str, &str, &str)] = &[
         "enum",
         "none|diagonal|fourier",
         "preconditioner of the latent conjugate gradients",
+    ),
+    (
+        "deblur.model_error",
+        "relative (of the local range)",
+        "0..=10",
+        "default method's final solve: a blurred frame's data weight is 1 / (noise variance + (model_error x local range of the merge over its kernel's reach)^2), so that an imperfect kernel's frames count less beside bright edges (0: the noise alone)",
     ),
     (
         "deblur.noise_shot",

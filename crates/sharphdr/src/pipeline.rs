@@ -415,10 +415,12 @@ pub fn reconstruct_with(
             if out.rejected_early {
                 warnings.push(format!(
                     "deblurring rejected: on the kernel crop its result's low frequencies moved \
-                     {:.3} stops RMS from the merge's (more than 1.5 x the limit \
+                     {:.3} stops RMS from the merge's (more than {} x the limit \
                      deblur.max_low_frequency_change = {}; the kernels are likely wrong); the \
                      classic merge is written instead",
-                    out.low_frequency_change, dp.max_low_frequency_change
+                    out.low_frequency_change,
+                    crate::deblur::EARLY_REJECT,
+                    dp.max_low_frequency_change
                 ));
             } else if out.rejected {
                 warnings.push(format!(

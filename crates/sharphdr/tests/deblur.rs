@@ -296,10 +296,11 @@ fn end_to_end_sharpens_a_blurred_bracket() {
     for (i, &ncc) in nccs.iter().enumerate().take(4).skip(1) {
         assert!(ncc >= 0.85, "frame {i} kernel ncc {ncc}");
     }
-    // measured: merge 21.9 dB / 1.00 stops, deblurred 27.2 dB / 0.55 stops at the best
-    // registration, one pixel up (27.4 dB / 0.54 unregistered before the result was put in the
-    // reference's geometry; this comment said 31.1 dB from when the test was written, and the
-    // figure had not been re-measured since); +5 dB and -0.2 stops are clear of noise
+    // measured: merge 21.9 dB / 1.00 stops, deblurred 27.85 dB / 0.50 stops at the best
+    // registration (27.2 dB / 0.55 before the final solve's model error; 27.4 dB / 0.54
+    // unregistered before the result was put in the reference's geometry; this comment said
+    // 31.1 dB from when the test was written, and the figure had not been re-measured
+    // since); +5 dB and -0.2 stops are clear of noise
     // (seeded) and fail if any kernel or the latent step regresses materially
     assert!(l1 < l0 - 0.2, "log2 rmse {l1} vs merge {l0}");
     assert!(p1 > p0 + 5.0, "psnr-mu {p1} vs merge {p0}");
@@ -492,4 +493,62 @@ fn the_guard_keeps_the_merge_when_the_result_moves_its_low_frequencies() {
     };
     let out = run(&sim, &paper);
     assert!(!out.rejected && out.radiance != sim.merged);
+}
+
+/// The final solve's model error (`DeblurParams::model_error`): handed kernels of the wrong
+/// shape (each the mean of the true kernel and its transpose, the error an estimate makes on
+/// a few strokes of a trajectory), the solve trusts the long frames' precision and rings
+/// beside the scene's bright objects; with the model error their data count less there (the
+/// delta's frame, the sharp one, is unchanged) and the result comes closer to the truth.
+/// Measured: log2 RMSE 0.743 -> 0.382, PSNR-mu 24.6 -> 30.3 dB (asserted: 3 dB and a fifth of
+/// the log error); with the true kernels it gains too here (28.0 -> 29.3 dB; asserted: loses
+/// at most 0.5 dB).
+#[test]
+fn model_error_tempers_wrong_kernels() {
+    let kernels = vec![Kernel::delta(1), levin(5), levin(3), levin(2), levin(1)];
+    let sim = simulate(kernels, true, 2);
+    let n = sim.frames.len();
+    let valid = vec![Plane::filled(sim.truth.width(), sim.truth.height(), 1u8); n];
+    let input = DeblurInput {
+        frames: &sim.frames,
+        valid: &valid,
+        exposures: &sim.exposures,
+        curve: &sim.curve,
+        initial: &sim.merged,
+        reference: 2,
+        cancel: None,
+    };
+    let wrong: Vec<Kernel> = sim
+        .kernels
+        .iter()
+        .map(|k| {
+            let s = k.size();
+            let taps = (0..s * s)
+                .map(|i| 0.5 * (k.get(i % s, i / s) + k.get(i / s, i % s)))
+                .collect();
+            Kernel::from_taps(s, taps)
+        })
+        .collect();
+    let solve = |ks: &[Kernel], eps: f64| {
+        let p = DeblurParams {
+            model_error: eps,
+            ..Default::default()
+        };
+        let out = sharphdr::deblur::deconvolve(&input, ks, &p).expect("deconvolve");
+        errors(&out, &sim.truth, 16)
+    };
+    let (l0, p0) = solve(&wrong, 0.0);
+    let (l1, p1) = solve(&wrong, 0.1);
+    let (t0, q0) = solve(&sim.kernels, 0.0);
+    let (t1, q1) = solve(&sim.kernels, 0.1);
+    eprintln!("wrong kernels: log2 {l0:.4} -> {l1:.4}, psnr-mu {p0:.2} -> {p1:.2}");
+    eprintln!("true kernels:  log2 {t0:.4} -> {t1:.4}, psnr-mu {q0:.2} -> {q1:.2}");
+    assert!(
+        l1 < 0.8 * l0 && p1 > p0 + 3.0,
+        "model error did not help wrong kernels"
+    );
+    assert!(
+        q1 > q0 - 0.5,
+        "model error cost too much with the true kernels"
+    );
 }

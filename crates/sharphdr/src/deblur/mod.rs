@@ -169,6 +169,22 @@ pub struct DeblurParams {
     pub crop_size: usize,
     /// Preconditioner of the latent conjugate gradients. Default [`Preconditioner::Diagonal`].
     pub precondition: Preconditioner,
+    /// [`Method::Default`]'s final solve: the relative model error `epsilon` of a blurred
+    /// frame's prediction, `>= 0`. An estimated kernel is never exact, and a kernel error
+    /// `dK` mispredicts a frame by `dK * E`, which is large wherever `E` varies within the
+    /// kernel's reach: in the dark surroundings of a bright object above all, where the long
+    /// frames measure alone and the solve, trusting their precision, rings. Each blurred
+    /// frame's data weight becomes `1 / (variance + (epsilon D)^2)`, `D` the range (maximum
+    /// minus minimum) of the merge over the kernel's reach around the pixel (the delta's
+    /// frames are unchanged; [`model_error_weights`]). Default 0.1: on the ten blurred dev
+    /// evaluation brackets, with the guard off, the six results that the guard now keeps
+    /// gain 0.26-0.75 dB PSNR-mu and 0.003-0.147 SSIM-mu over 0 but for memorial's (-0.4
+    /// and -0.6 dB, SSIM-mu +0.011 and 0); StillLife-levin5 15.91 / 0.566 -> 16.20 / 0.713
+    /// (PSNR-mu / SSIM-mu; its rings beside the glasses and the bottle gone), Desk-levin5
+    /// 25.20 / 0.804 -> 25.95 / 0.827; 0.3 scores higher SSIM-mu there (0.762 and 0.828)
+    /// but loses up to 1 dB on the others, 1.0 more. Given kernels ([`deblur_given`]) are treated alike: set
+    /// 0 for exact ones.
+    pub model_error: f64,
     /// Shot-noise variance per unit of full-scale signal (`1 / full well`) of the data
     /// weights' noise model. Default 1/6000.
     pub noise_shot: f64,
@@ -189,14 +205,17 @@ pub struct DeblurParams {
     /// [`Method::Default`] only: the result is rejected (the merge is kept, and the output
     /// says so) when its low frequencies moved more than this from the merge's, in stops
     /// (see [`low_frequency_change`]); deconvolution preserves local means, so a larger
-    /// change means the kernels or the solve went wrong. `> 0`; default 0.12, calibrated on
+    /// change means the kernels or the solve went wrong. `> 0`; default 0.19, calibrated on
     /// the fifteen dev evaluation brackets (natural images, 32-pixel blocks). With the
-    /// present defaults the four results that gain 2.2-5.0 dB score 0.050-0.080, the four
-    /// that would lose 1.2-6.6 dB score 0.144-0.32 (earlier, a tripod bracket where spurious
-    /// kernels were found lost 12.7 dB at 0.38); a thin margin, and a heuristic:
-    /// StillLife-levin5, +0.9 dB, scores 0.18 and is rejected (StillLife-camera3, +0.05 dB,
-    /// 0.30), and on the synthetic blocky scene of tests/deblur.rs (edges of 100:1 contrast)
-    /// a result that gains 10 dB scores about 0.36.
+    /// present defaults (the final solve's [`DeblurParams::model_error`] 0.1) the six
+    /// results that beat their merges score 0.049-0.149 (Desk-levin5 +0.58 dB PSNR-mu and
+    /// StillLife-levin5 +0.76 dB / +0.095 SSIM-mu at 0.149 and 0.147), the three that
+    /// would lose 0.6-6.6 dB score 0.232-0.48 (StillLife-camera3 0.48, Grace_Cathedral-
+    /// camera3 0.40, Desk-camera3 0.232; earlier, a tripod bracket where spurious kernels
+    /// were found lost 12.7 dB at 0.38): a margin of about a quarter either way, and a
+    /// heuristic (the limit was 0.12 without the model error, whose levin5 results there
+    /// scored 0.15-0.20 and lost to the merge on Desk); on the synthetic blocky scene of tests/deblur.rs (edges of
+    /// 100:1 contrast) a result that gains 10 dB scores about 0.36.
     pub max_low_frequency_change: f64,
     /// Re-fit the response against the deblurred prediction (the paper's third step,
     /// section 3.5; [`response_step`]): [`Method::Paper`] after every iteration's latent
@@ -239,6 +258,7 @@ impl Default for DeblurParams {
             reference_precision: 0.4,
             crop_size: 384,
             precondition: Preconditioner::Diagonal,
+            model_error: 0.1,
             noise_shot: NoiseModel::default().shot,
             noise_read: NoiseModel::default().read,
             paper_lambda1: 5.0,
@@ -247,7 +267,7 @@ impl Default for DeblurParams {
             paper_lambda2: 3.0,
             paper_beta2: 0.8,
             paper_latent_steps: 10,
-            max_low_frequency_change: 0.12,
+            max_low_frequency_change: 0.19,
             refit_response: true,
             refine_motion: false,
             seed: 0,
@@ -320,6 +340,12 @@ impl DeblurParams {
             return bad(format!(
                 "invalid max low frequency change {} (expected > 0 stops)",
                 self.max_low_frequency_change
+            ));
+        }
+        if !(self.model_error.is_finite() && (0.0..=10.0).contains(&self.model_error)) {
+            return bad(format!(
+                "invalid model error {} (expected 0..=10)",
+                self.model_error
             ));
         }
         if !(self.kernel_regularisation.is_finite() && self.kernel_regularisation >= 0.0) {
@@ -669,8 +695,9 @@ fn curve_change(a: &ResponseCurve, b: &ResponseCurve) -> f64 {
 
 /// [`Method::Default`] rejects its result before the full-resolution solve when the loop's
 /// crop moved the low frequencies more than this many times
-/// [`DeblurParams::max_low_frequency_change`] (see the measurements where it is used).
-const EARLY_REJECT: f64 = 1.5;
+/// [`DeblurParams::max_low_frequency_change`] (see the measurements where it is used; 1.5
+/// with the limit 0.12 before the final solve had its model error).
+pub const EARLY_REJECT: f64 = 2.5;
 
 /// Samples and smoothness of the response step: those of the classic recovery's defaults.
 const REFIT_SAMPLES: usize = 1000;
@@ -1587,10 +1614,13 @@ fn default_method(
         });
         plane_low_frequency_change(&a, &b)
     };
-    // the crop predicts the guard: on the dev evaluation brackets the loop's crop measure
-    // was 0.20-1.35 stops on all five results the guard rejects (0.19-0.49 at full
-    // resolution) and 0.067-0.108 on the four it accepts (0.050-0.075); well over the limit
-    // there, the full-resolution solve would only be thrown away
+    // the crop predicts the guard, loosely: on the dev evaluation brackets the loop's crop
+    // measure is 0.051-0.106 stops on the four results that were always accepted, 0.283
+    // and 0.357 on the two that the model error turned good (Desk- and StillLife-levin5;
+    // 0.149 and 0.147 at full resolution), 0.367 on Desk-camera3 (rejected at full
+    // resolution, 0.232) and 0.648-1.685 on the two others the guard rejects; well over
+    // the limit there (the 2000x1500 speed case: 0.727), the full-resolution solve would
+    // only be thrown away
     let limit = EARLY_REJECT * params.max_low_frequency_change;
     if crop_low_frequency_change.is_nan() || crop_low_frequency_change > limit {
         return Ok((
@@ -1709,6 +1739,10 @@ fn solve_full(
         .iter()
         .map(|k| ffft.kernel_spectrum(k.data(), k.size()))
         .collect();
+    let noise = NoiseModel {
+        shot: params.noise_shot,
+        read: params.noise_read,
+    };
     let mut channels: Vec<Option<Plane<f32>>> = vec![None; nc];
     let mut final_energy = 0.0;
     let mut final_change = 0.0;
@@ -1721,10 +1755,27 @@ fn solve_full(
     let mut spare: Option<Observations> = None;
     for c in order {
         let scale = scales[c];
-        let (obs, _) = observations(input, tables, c, scale, &fwin, None, spare.take());
-        let (mut omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r, 0.0);
+        let (mut obs, norm) = observations(input, tables, c, scale, &fwin, None, spare.take());
         let fill =
             fwin.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y) / scales[c]);
+        if params.model_error > 0.0 {
+            let kappa = variance_unit(&input.curve.g[c], &noise, scale, norm);
+            for (wi, k) in obs.w.iter_mut().zip(kernels) {
+                model_error_weights(
+                    wi,
+                    &fill,
+                    fwin.gw,
+                    fwin.gh,
+                    k,
+                    params.model_error as f32,
+                    kappa,
+                );
+            }
+        }
+        // the prior's precision weights from the weights with the model error (a prior from
+        // the noise alone, relatively stronger where the model error lowers the data weights,
+        // smoothed StillLife-levin5 and memorial to 0.03-0.10 SSIM-mu below it)
+        let (mut omega, mu) = prior_terms(&obs, fwin.gw, fwin.gh, r, 0.0);
         let mut e = fill.clone();
         let mut iterations = params.final_iterations;
         // the green solve's right-hand side and diagonal, kept across its reweighting
@@ -1810,6 +1861,61 @@ fn solve_full(
         final_energy,
         final_change,
     )
+}
+
+/// The variance of an observation of weight 1 in [`observations`]' units, `kappa`: an
+/// observation `b = exp(g(z)) / (exposure scale)` of weight `w` has the noise variance
+/// `kappa / w`. The weight tables are the noise model's inverse variance of the full-scale
+/// exposure `x = exp(g(z) - g(255))` relative to code 128's, times `exposure^2`, and
+/// normalised by `norm`; so `kappa = var_x(128) exp(2 g(255)) norm / scale^2`.
+fn variance_unit(g: &[f64; 256], noise: &NoiseModel, scale: f32, norm: f64) -> f32 {
+    let var128 = 1.0 / noise_weight(g, 128, noise);
+    let g255 = g[255].exp();
+    (var128 * g255 * g255 * norm / (scale as f64 * scale as f64)) as f32
+}
+
+/// The kernel's reach: the largest distance (Chebyshev, whole pixels, rounded up) of a
+/// non-zero tap from its centroid.
+fn kernel_reach(k: &Kernel) -> usize {
+    let (cx, cy) = k.centroid();
+    let mut reach = 0usize;
+    for y in 0..k.size() {
+        for x in 0..k.size() {
+            if k.get(x, y) > 0.0 {
+                let d = (x as f64 - cx).abs().max((y as f64 - cy).abs()).ceil();
+                reach = reach.max(d as usize);
+            }
+        }
+    }
+    reach
+}
+
+/// A blurred frame's data weights `w` (on a grid, in [`observations`]' units, `kappa` from
+/// [`variance_unit`]) with the model error of its kernel `k` added to their variance:
+/// `w / (1 + w (eps D)^2 / kappa)`, `D` the range (maximum minus minimum) of `fill` (the
+/// merge on the same grid and scale) over the kernel's reach around each pixel. A kernel
+/// error `dK` sums to zero, so it mispredicts by `dK * E`, nothing on flat ground and up to
+/// about `|dK|_1 D / 2` beside an edge of height `D`. The delta's weights are unchanged.
+fn model_error_weights(
+    w: &mut [f32],
+    fill: &[f32],
+    gw: usize,
+    gh: usize,
+    k: &Kernel,
+    eps: f32,
+    kappa: f32,
+) {
+    if k.is_delta() || !(eps > 0.0 && kappa > 0.0) {
+        return;
+    }
+    let plane = Plane::from_vec(gw, gh, fill.to_vec());
+    let (lo, hi) = window_extremes(&plane, kernel_reach(k).max(1));
+    w.par_iter_mut()
+        .zip(lo.par_iter().zip(hi.par_iter()))
+        .for_each(|(v, (&l, &u))| {
+            let d = (u - l) * eps;
+            *v /= 1.0 + *v * d * d / kappa;
+        });
 }
 
 /// The sparse prior's reweighting (see [`DeblurParams::prior_exponent`]): each gradient
@@ -2195,5 +2301,45 @@ mod tests {
         let mut q = base.clone();
         reweight_prior(&mut q, &e, gw, gh, &p);
         assert_eq!(q, base);
+    }
+
+    /// The model error lowers a blurred frame's weights only within its kernel's reach of an
+    /// edge, by the variance `(eps D)^2` it adds, and leaves flat ground and the delta's
+    /// frame alone.
+    #[test]
+    fn model_error_weights_fall_beside_edges_only() {
+        let (gw, gh) = (40usize, 8usize);
+        // a step from 0.01 to 1 at x = 20
+        let fill: Vec<f32> = (0..gw * gh)
+            .map(|i| if i % gw < 20 { 0.01 } else { 1.0 })
+            .collect();
+        // a horizontal 7-tap line: reach 3
+        let mut taps = vec![0.0f32; 49];
+        for x in 0..7 {
+            taps[3 * 7 + x] = 1.0;
+        }
+        let k = Kernel::from_taps(7, taps);
+        assert_eq!(kernel_reach(&k), 3);
+        let (eps, kappa) = (0.1f32, 1e-3f32);
+        let mut w = vec![1.0f32; gw * gh];
+        model_error_weights(&mut w, &fill, gw, gh, &k, eps, kappa);
+        let at = |x: usize| w[4 * gw + x];
+        // flat on both sides, farther than the reach: unchanged
+        assert_eq!(at(10), 1.0);
+        assert_eq!(at(30), 1.0);
+        // within the reach: 1 / (1 + (eps D)^2 / kappa), D = 0.99
+        let expect = 1.0 / (1.0 + (eps * 0.99f32).powi(2) / kappa);
+        for x in 17..23 {
+            assert!(
+                (at(x) - expect).abs() < 1e-5,
+                "x {x}: {} vs {expect}",
+                at(x)
+            );
+        }
+        assert_eq!(at(16), 1.0);
+        assert_eq!(at(23), 1.0);
+        let mut d = vec![1.0f32; gw * gh];
+        model_error_weights(&mut d, &fill, gw, gh, &Kernel::delta(7), eps, kappa);
+        assert!(d.iter().all(|&v| v == 1.0));
     }
 }
