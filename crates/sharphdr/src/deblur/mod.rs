@@ -109,11 +109,15 @@ pub struct DeblurParams {
     pub final_iterations: usize,
     /// Conjugate-gradient iterations of the final solve of the other channels (red and blue),
     /// 0..=500, started from their merge times the green solution's ratio to the green merge
-    /// (channels share the blur, so that start is close). Default 2: on the ten blurred dev
-    /// evaluation brackets it scores within 0.04 dB PSNR-mu and 0.001 SSIM of 5 steps (each
-    /// step costs about 0.2 s on a 2000x1500 frame); earlier, on the four where deblurring is
-    /// accepted, 5 steps scored within -0.001 SSIM and +0.00 to +0.12 dB of 20 steps from
-    /// the merge, and 0 steps (the ratio alone) lost up to 0.9 dB.
+    /// (channels share the blur, so that start is close). Default 5 (2 until the final
+    /// solve had its [`DeblurParams::model_error`], whose lowered weights beside edges the
+    /// ratio start does not follow): on the six dev evaluation brackets where deblurring is
+    /// accepted, levin5's four gain +0.02 to +0.12 dB PSNR-mu and up to +0.030 SSIM-mu over 2
+    /// steps (StillLife-levin5 16.20 / 0.713 -> 16.32 / 0.743, Desk-levin5 25.95 / 0.827 ->
+    /// 26.03 / 0.837), camera3's two +0.01 and +0.06 dB; 10 steps score within 0.001 SSIM-mu
+    /// of 5 on levin5's mean. Each step costs about 0.2 s per channel on a 2000x1500 frame.
+    /// Earlier, with 2 steps the default, 5 steps scored within -0.001 SSIM and +0.00 to
+    /// +0.12 dB of 20 steps from the merge, and 0 steps (the ratio alone) lost up to 0.9 dB.
     pub final_colour_iterations: usize,
     /// Exponent `alpha` of the final solve's gradient prior, `(0, 2]`: 2 is the quadratic
     /// (Tikhonov) prior; below 2 the prior is sparse (edge-preserving), by iteratively
@@ -177,7 +181,8 @@ pub struct DeblurParams {
     /// frame's data weight becomes `1 / (variance + (epsilon D)^2)`, `D` the range (maximum
     /// minus minimum) of the merge over the kernel's reach around the pixel (the delta's
     /// frames are unchanged; [`model_error_weights`]). Default 0.1: on the ten blurred dev
-    /// evaluation brackets, with the guard off, the six results that the guard now keeps
+    /// evaluation brackets (with 2 colour steps, the default then), with the guard off, the
+    /// six results that the guard now keeps
     /// gain 0.26-0.75 dB PSNR-mu and 0.003-0.147 SSIM-mu over 0 but for memorial's (-0.4
     /// and -0.6 dB, SSIM-mu +0.011 and 0); StillLife-levin5 15.91 / 0.566 -> 16.20 / 0.713
     /// (PSNR-mu / SSIM-mu; its rings beside the glasses and the bottle gone), Desk-levin5
@@ -209,7 +214,8 @@ pub struct DeblurParams {
     /// the fifteen dev evaluation brackets (natural images, 32-pixel blocks). With the
     /// present defaults (the final solve's [`DeblurParams::model_error`] 0.1) the six
     /// results that beat their merges score 0.049-0.149 (Desk-levin5 +0.58 dB PSNR-mu and
-    /// StillLife-levin5 +0.76 dB / +0.095 SSIM-mu at 0.149 and 0.147), the three that
+    /// StillLife-levin5 +0.76 dB / +0.095 SSIM-mu at 0.149 and 0.147, with 2 colour steps;
+    /// the measure is the green channel's, which the colour steps leave), the three that
     /// would lose 0.6-6.6 dB score 0.232-0.48 (StillLife-camera3 0.48, Grace_Cathedral-
     /// camera3 0.40, Desk-camera3 0.232; earlier, a tripod bracket where spurious kernels
     /// were found lost 12.7 dB at 0.38): a margin of about a quarter either way, and a
@@ -247,7 +253,7 @@ impl Default for DeblurParams {
             loop_prior_weight: 1e-5,
             latent_iterations: 25,
             final_iterations: 12,
-            final_colour_iterations: 2,
+            final_colour_iterations: 5,
             prior_exponent: 0.8,
             prior_edge_scale: 2.0,
             kernel_iterations: 100,
