@@ -231,18 +231,28 @@ fn errors_registered(img: &Image, truth: &Image, border: usize) -> (f64, f64) {
     best
 }
 
-fn run(sim: &Sim, params: &DeblurParams) -> sharphdr::deblur::DeblurOutput {
-    let n = sim.frames.len();
-    let valid = vec![Plane::filled(sim.truth.width(), sim.truth.height(), 1u8); n];
-    let input = DeblurInput {
+/// Every pixel of every frame valid (the simulated frames are aligned).
+fn all_valid(sim: &Sim) -> Vec<Plane<u8>> {
+    let (w, h) = (sim.truth.width(), sim.truth.height());
+    vec![Plane::filled(w, h, 1u8); sim.frames.len()]
+}
+
+/// The deblurring's input for a simulated bracket, the middle frame the reference.
+fn input<'a>(sim: &'a Sim, valid: &'a [Plane<u8>]) -> DeblurInput<'a> {
+    DeblurInput {
         frames: &sim.frames,
-        valid: &valid,
+        valid,
         exposures: &sim.exposures,
         curve: &sim.curve,
         initial: &sim.merged,
         reference: 2,
         cancel: None,
-    };
+    }
+}
+
+fn run(sim: &Sim, params: &DeblurParams) -> sharphdr::deblur::DeblurOutput {
+    let valid = all_valid(sim);
+    let input = input(sim, &valid);
     deblur(&input, params, &mut |_| {}).expect("deblur")
 }
 
@@ -400,17 +410,8 @@ fn explore() {
     let mut kernels = vec![Kernel::delta(1)];
     kernels.extend(ord.iter().map(|&k| levin(k)));
     let sim = simulate(kernels, true, 2);
-    let n = sim.frames.len();
-    let valid = vec![Plane::filled(sim.truth.width(), sim.truth.height(), 1u8); n];
-    let input = DeblurInput {
-        frames: &sim.frames,
-        valid: &valid,
-        exposures: &sim.exposures,
-        curve: &sim.curve,
-        initial: &sim.merged,
-        reference: 2,
-        cancel: None,
-    };
+    let valid = all_valid(&sim);
+    let input = input(&sim, &valid);
     for (i, f) in sim.frames.iter().enumerate() {
         let g = f.channels[1].data();
         let lo = g.iter().filter(|&&v| v <= 2.0).count() as f64 / g.len() as f64;
@@ -510,17 +511,8 @@ fn the_guard_keeps_the_merge_when_the_result_moves_its_low_frequencies() {
 fn model_error_tempers_wrong_kernels() {
     let kernels = vec![Kernel::delta(1), levin(5), levin(3), levin(2), levin(1)];
     let sim = simulate(kernels, true, 2);
-    let n = sim.frames.len();
-    let valid = vec![Plane::filled(sim.truth.width(), sim.truth.height(), 1u8); n];
-    let input = DeblurInput {
-        frames: &sim.frames,
-        valid: &valid,
-        exposures: &sim.exposures,
-        curve: &sim.curve,
-        initial: &sim.merged,
-        reference: 2,
-        cancel: None,
-    };
+    let valid = all_valid(&sim);
+    let input = input(&sim, &valid);
     let wrong: Vec<Kernel> = sim
         .kernels
         .iter()

@@ -282,6 +282,14 @@ impl Default for DeblurParams {
 }
 
 impl DeblurParams {
+    /// The data weights' noise model ([`DeblurParams::noise_shot`], [`DeblurParams::noise_read`]).
+    pub fn noise_model(&self) -> NoiseModel {
+        NoiseModel {
+            shot: self.noise_shot,
+            read: self.noise_read,
+        }
+    }
+
     /// The paper's settings: [`Method::Paper`], 12 outer iterations.
     pub fn paper() -> Self {
         DeblurParams {
@@ -1410,10 +1418,7 @@ fn default_method(
     let gc = if nc >= 3 { 1 } else { 0 };
     let ks = params.kernel_size;
     let r = ks / 2;
-    let noise = NoiseModel {
-        shot: params.noise_shot,
-        read: params.noise_read,
-    };
+    let noise = params.noise_model();
     let tables = weight_tables(input.curve, &noise);
     let scales: Vec<f32> = input.initial.channels.iter().map(percentile99).collect();
     let shortest = (0..n)
@@ -1716,10 +1721,7 @@ fn merge_output(
 /// prior and conjugate gradients (`params.final_iterations` steps from the initial merge).
 pub fn deconvolve(input: &DeblurInput, kernels: &[Kernel], params: &DeblurParams) -> Result<Image> {
     check_given(input, kernels, params)?;
-    let noise = NoiseModel {
-        shot: params.noise_shot,
-        read: params.noise_read,
-    };
+    let noise = params.noise_model();
     let tables = weight_tables(input.curve, &noise);
     let scales: Vec<f32> = input.initial.channels.iter().map(percentile99).collect();
     Ok(solve_full(input, kernels, params, &tables, &scales).0)
@@ -1745,10 +1747,7 @@ fn solve_full(
         .iter()
         .map(|k| ffft.kernel_spectrum(k.data(), k.size()))
         .collect();
-    let noise = NoiseModel {
-        shot: params.noise_shot,
-        read: params.noise_read,
-    };
+    let noise = params.noise_model();
     let mut channels: Vec<Option<Plane<f32>>> = vec![None; nc];
     let mut final_energy = 0.0;
     let mut final_change = 0.0;
@@ -1766,16 +1765,9 @@ fn solve_full(
             fwin.gather_clamped(w, h, |x, y| input.initial.channels[c].get(x, y) / scales[c]);
         if params.model_error > 0.0 {
             let kappa = variance_unit(&input.curve.g[c], &noise, scale, norm);
+            let merge = Plane::from_vec(fwin.gw, fwin.gh, fill.clone());
             for (wi, k) in obs.w.iter_mut().zip(kernels) {
-                model_error_weights(
-                    wi,
-                    &fill,
-                    fwin.gw,
-                    fwin.gh,
-                    k,
-                    params.model_error as f32,
-                    kappa,
-                );
+                model_error_weights(wi, &merge, k, params.model_error as f32, kappa);
             }
         }
         // the prior's precision weights from the weights with the model error (a prior from
@@ -1898,24 +1890,15 @@ fn kernel_reach(k: &Kernel) -> usize {
 
 /// A blurred frame's data weights `w` (on a grid, in [`observations`]' units, `kappa` from
 /// [`variance_unit`]) with the model error of its kernel `k` added to their variance:
-/// `w / (1 + w (eps D)^2 / kappa)`, `D` the range (maximum minus minimum) of `fill` (the
-/// merge on the same grid and scale) over the kernel's reach around each pixel. A kernel
+/// `w / (1 + w (eps D)^2 / kappa)`, `D` the range (maximum minus minimum) of `merge` (on the
+/// same grid and scale) over the kernel's reach around each pixel. A kernel
 /// error `dK` sums to zero, so it mispredicts by `dK * E`, nothing on flat ground and up to
 /// about `|dK|_1 D / 2` beside an edge of height `D`. The delta's weights are unchanged.
-fn model_error_weights(
-    w: &mut [f32],
-    fill: &[f32],
-    gw: usize,
-    gh: usize,
-    k: &Kernel,
-    eps: f32,
-    kappa: f32,
-) {
+fn model_error_weights(w: &mut [f32], merge: &Plane<f32>, k: &Kernel, eps: f32, kappa: f32) {
     if k.is_delta() || !(eps > 0.0 && kappa > 0.0) {
         return;
     }
-    let plane = Plane::from_vec(gw, gh, fill.to_vec());
-    let (lo, hi) = window_extremes(&plane, kernel_reach(k).max(1));
+    let (lo, hi) = window_extremes(merge, kernel_reach(k).max(1));
     w.par_iter_mut()
         .zip(lo.par_iter().zip(hi.par_iter()))
         .for_each(|(v, (&l, &u))| {
@@ -2327,8 +2310,9 @@ mod tests {
         let k = Kernel::from_taps(7, taps);
         assert_eq!(kernel_reach(&k), 3);
         let (eps, kappa) = (0.1f32, 1e-3f32);
+        let merge = Plane::from_vec(gw, gh, fill);
         let mut w = vec![1.0f32; gw * gh];
-        model_error_weights(&mut w, &fill, gw, gh, &k, eps, kappa);
+        model_error_weights(&mut w, &merge, &k, eps, kappa);
         let at = |x: usize| w[4 * gw + x];
         // flat on both sides, farther than the reach: unchanged
         assert_eq!(at(10), 1.0);
@@ -2345,7 +2329,7 @@ mod tests {
         assert_eq!(at(16), 1.0);
         assert_eq!(at(23), 1.0);
         let mut d = vec![1.0f32; gw * gh];
-        model_error_weights(&mut d, &fill, gw, gh, &Kernel::delta(7), eps, kappa);
+        model_error_weights(&mut d, &merge, &Kernel::delta(7), eps, kappa);
         assert!(d.iter().all(|&v| v == 1.0));
     }
 }
