@@ -1162,40 +1162,51 @@ fn clamp_to_merge(v: &Plane<f32>, merge: &Plane<f32>, r: usize) -> Plane<f32> {
 /// in parallel; the column pass runs on the transpose. NaNs are ignored as by `f32::min`.
 fn window_extremes(p: &Plane<f32>, r: usize) -> (Vec<f32>, Vec<f32>) {
     let (w, h) = (p.width(), p.height());
-    let rows = |src: &[f32], n: usize, len: usize, pick: fn(f32, f32) -> f32, id: f32| {
-        let mut out = vec![0.0f32; src.len()];
-        out.par_chunks_mut(len.max(1))
-            .zip(src.par_chunks(len.max(1)))
-            .for_each_init(
-                || {
-                    (
-                        vec![0.0f32; len + 2 * r],
-                        vec![0.0f32; len + 2 * r],
-                        vec![0.0f32; len + 2 * r],
-                    )
-                },
-                |(pad, g, hs), (o, s)| running_extreme(s, o, r, pick, id, pad, g, hs),
-            );
-        debug_assert_eq!(out.len(), n * len);
-        out
-    };
-    let lo = rows(p.data(), h, w, f32::min, f32::INFINITY);
-    let hi = rows(p.data(), h, w, f32::max, f32::NEG_INFINITY);
+    let lo = extreme_rows(p.data(), h, w, r, f32::min, f32::INFINITY);
+    let hi = extreme_rows(p.data(), h, w, r, f32::max, f32::NEG_INFINITY);
     let (lo_t, hi_t) = (transpose(&lo, w, h), transpose(&hi, w, h));
-    let lo = transpose(&rows(&lo_t, w, h, f32::min, f32::INFINITY), h, w);
-    let hi = transpose(&rows(&hi_t, w, h, f32::max, f32::NEG_INFINITY), h, w);
+    let lo = transpose(&extreme_rows(&lo_t, w, h, r, f32::min, f32::INFINITY), h, w);
+    let hi = transpose(&extreme_rows(&hi_t, w, h, r, f32::max, f32::NEG_INFINITY), h, w);
     (lo, hi)
+}
+
+/// [`running_extreme`] over each of the `n` rows of length `len` of `src`, rows in parallel.
+/// Generic in `pick` so that the comparison is inlined (through a function pointer it was
+/// not: `f32::min` and `f32::max` took 5 % of a forced 2000x1500 run's samples).
+fn extreme_rows<F: Fn(f32, f32) -> f32 + Copy + Sync>(
+    src: &[f32],
+    n: usize,
+    len: usize,
+    r: usize,
+    pick: F,
+    id: f32,
+) -> Vec<f32> {
+    let mut out = vec![0.0f32; src.len()];
+    out.par_chunks_mut(len.max(1))
+        .zip(src.par_chunks(len.max(1)))
+        .for_each_init(
+            || {
+                (
+                    vec![0.0f32; len + 2 * r],
+                    vec![0.0f32; len + 2 * r],
+                    vec![0.0f32; len + 2 * r],
+                )
+            },
+            |(pad, g, hs), (o, s)| running_extreme(s, o, r, pick, id, pad, g, hs),
+        );
+    debug_assert_eq!(out.len(), n * len);
+    out
 }
 
 /// `out[i] = pick` of `s[i - r ..= i + r]` (clipped to the slice), by van Herk / Gil-Werman:
 /// block-wise prefix and suffix extremes of the slice padded with `id` (the identity of
 /// `pick`) by `r` on both sides. `pad`, `g`, `hs`: scratch of `s.len() + 2r`.
 #[allow(clippy::too_many_arguments)]
-fn running_extreme(
+fn running_extreme<F: Fn(f32, f32) -> f32>(
     s: &[f32],
     out: &mut [f32],
     r: usize,
-    pick: fn(f32, f32) -> f32,
+    pick: F,
     id: f32,
     pad: &mut [f32],
     g: &mut [f32],
