@@ -14,6 +14,11 @@ its kernels' position (several pixels on the Levin cases), and a result one pixe
 +-4 search loses ~2 dB for geometry alone (memorial-levin5, 2026-12-18). --nonblind hands the
 deblurred run the case's true kernels (--kernels-in) and true motion (implies --truth-align):
 the ceiling of the solve, to set beside ../shared/eval's oracle, which is handed the same.
+--subpixel also scores each result resampled (cubic) by fractional shifts of a quarter pixel
+up to half a pixel and prints the best SSIM-mu's score and shift: a blind result's geometry
+is defined only up to its kernels' common position, and score.py's whole-pixel search
+charges the sub-pixel rest to the result (memorial-levin5, 2026-12-21: SSIM-mu 0.898 at the
+whole-pixel shift, 0.935 a quarter and a half pixel off).
 """
 import argparse, json, os, subprocess, sys, tempfile, time
 import numpy as np
@@ -44,7 +49,22 @@ def true_kernels(truth, path):
     json.dump({"kernels": out}, open(path, "w"))
 
 
-def run(case, binary, extra, tag, truth_align=False, search=None, nonblind=False):
+def subpixel_best(img, gt, lum_range):
+    """The best SSIM-mu score of img shifted by fractional (dx, dy) in quarter pixels, |d| <= 1/2."""
+    from scipy.ndimage import shift as nd_shift
+    img = np.nan_to_num(np.asarray(img, np.float64), nan=0, posinf=0, neginf=0)
+    best = None
+    for fy in np.arange(-0.5, 0.51, 0.25):
+        for fx in np.arange(-0.5, 0.51, 0.25):
+            moved = np.stack([nd_shift(img[..., c], (fy, fx), order=3, mode="nearest")
+                              for c in range(img.shape[2])], -1)
+            s = score.score(np.maximum(moved, 0), gt, lum_range=lum_range)
+            if "ssim_mu" in s and (best is None or s["ssim_mu"] > best[0]["ssim_mu"]):
+                best = (s, float(fx), float(fy))
+    return best
+
+
+def run(case, binary, extra, tag, truth_align=False, search=None, nonblind=False, subpixel=False):
     truth = json.load(open(os.path.join(case, "truth.json")))
     files = [os.path.join(case, f["file"]) for f in truth["frames"]]
     times = open(os.path.join(case, "times.txt")).read().strip()
@@ -78,6 +98,10 @@ def run(case, binary, extra, tag, truth_align=False, search=None, nonblind=False
     if search:
         w = score.score(img, gt, lum_range=score.measurable_range(truth), search=search)
         s["wide"] = f"+-{search}: psnr {w['psnr_mu']:.2f} ssim {w['ssim_mu']:.3f} shift {w['shift']} (+-4: {s['shift']})"
+    if subpixel:
+        b, fx, fy = subpixel_best(img, gt, score.measurable_range(truth))
+        s["subpx"] = (f"subpixel ({fx:+.2f}, {fy:+.2f}): psnr {b['psnr_mu']:.2f} "
+                      f"ssim {b['ssim_mu']:.3f} log2 {b['log2_rmse']:.3f}")
     ks = []
     kj = os.path.join(out, "k", "kernels.json")
     if os.path.exists(kj):
@@ -102,6 +126,7 @@ def main():
     ap.add_argument("--truth-align", action="store_true")
     ap.add_argument("--search", type=int, default=None)
     ap.add_argument("--nonblind", action="store_true")
+    ap.add_argument("--subpixel", action="store_true")
     a = ap.parse_args()
     if a.nonblind:
         a.truth_align = True
@@ -111,11 +136,12 @@ def main():
             b = run(case, a.bin, ["--no-deblur"], "base", a.truth_align, a.search)
             if b:
                 print(f"{name:28s} nodeblur psnr {b[0]['psnr_mu']:.2f} ssim {b[0]['ssim_mu']:.3f} log2 {b[0]['log2_rmse']:.3f} curve {b[0]['curve']:.4f} {b[1]:.1f}s {b[0].get('wide', '')}")
-        r = run(case, a.bin, a.extra.split(), "deblur", a.truth_align, a.search, a.nonblind)
+        r = run(case, a.bin, a.extra.split(), "deblur", a.truth_align, a.search, a.nonblind,
+                a.subpixel)
         if r:
             s, dt, ks, out = r
             kt = " ".join(f"{n:.2f}/{sz}" for n, sz in ks)
-            print(f"{name:28s} deblur   lfc {s['lfc']} clfc {s['clfc']} psnr {s['psnr_mu']:.2f} ssim {s['ssim_mu']:.3f} log2 {s['log2_rmse']:.3f} curve {s['curve']:.4f} {dt:.1f}s  ncc {kt}  ({out}) {s.get('wide', '')}", flush=True)
+            print(f"{name:28s} deblur   lfc {s['lfc']} clfc {s['clfc']} psnr {s['psnr_mu']:.2f} ssim {s['ssim_mu']:.3f} log2 {s['log2_rmse']:.3f} curve {s['curve']:.4f} {dt:.1f}s  ncc {kt}  ({out}) {s.get('wide', '')} {s.get('subpx', '')}", flush=True)
 
 
 if __name__ == "__main__":
