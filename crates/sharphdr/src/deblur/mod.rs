@@ -1166,7 +1166,11 @@ fn window_extremes(p: &Plane<f32>, r: usize) -> (Vec<f32>, Vec<f32>) {
     let hi = extreme_rows(p.data(), h, w, r, f32::max, f32::NEG_INFINITY);
     let (lo_t, hi_t) = (transpose(&lo, w, h), transpose(&hi, w, h));
     let lo = transpose(&extreme_rows(&lo_t, w, h, r, f32::min, f32::INFINITY), h, w);
-    let hi = transpose(&extreme_rows(&hi_t, w, h, r, f32::max, f32::NEG_INFINITY), h, w);
+    let hi = transpose(
+        &extreme_rows(&hi_t, w, h, r, f32::max, f32::NEG_INFINITY),
+        h,
+        w,
+    );
     (lo, hi)
 }
 
