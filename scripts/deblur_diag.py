@@ -18,7 +18,8 @@ the ceiling of the solve, to set beside ../shared/eval's oracle, which is handed
 up to half a pixel and prints the best SSIM-mu's score and shift: a blind result's geometry
 is defined only up to its kernels' common position, and score.py's whole-pixel search
 charges the sub-pixel rest to the result (memorial-levin5, 2026-12-21: SSIM-mu 0.898 at the
-whole-pixel shift, 0.935 a quarter and a half pixel off).
+whole-pixel shift, 0.935 a quarter and a half pixel off). With --subpixel the kernels' NCC is
+also printed at the best quarter-pixel shift of the true kernel (an exact Fourier shift).
 """
 import argparse, json, os, subprocess, sys, tempfile, time
 import numpy as np
@@ -34,6 +35,20 @@ def ncc(a, b):
     a = np.asarray(a, float); b = np.asarray(b, float)
     c = correlate(a, b, mode="full")
     return float(c.max() / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-300))
+
+
+def ncc_subpixel(est, true, n=128):
+    """ncc() of est against the true kernel moved by the best quarter-pixel shift, |d| <= 1/2
+    (an exact Fourier shift on an n x n zero-padded grid, so the true kernel is not smoothed)."""
+    t = np.asarray(true, float)
+    pad = np.zeros((n, n)); pad[:t.shape[0], :t.shape[1]] = t
+    spec = np.fft.fft2(pad); u = np.fft.fftfreq(n)
+    best = -1.0
+    for fy in np.arange(-0.5, 0.51, 0.25):
+        for fx in np.arange(-0.5, 0.51, 0.25):
+            moved = np.real(np.fft.ifft2(spec * np.exp(-2j * np.pi * (u[None, :] * fx + u[:, None] * fy))))
+            best = max(best, ncc(est, moved))
+    return best
 
 
 def true_kernels(truth, path):
@@ -109,7 +124,8 @@ def run(case, binary, extra, tag, truth_align=False, search=None, nonblind=False
         order = np.argsort([f["time"] for f in truth["frames"]])
         for j, e in enumerate(est):
             tk = np.array(truth["frames"][order[j]]["kernel"])
-            ks.append((ncc(np.array(e["taps"]).reshape(e["size"], e["size"]), tk), tk.shape[0]))
+            ek = np.array(e["taps"]).reshape(e["size"], e["size"])
+            ks.append((ncc(ek, tk), tk.shape[0], ncc_subpixel(ek, tk) if subpixel else None))
     rep = json.load(open(os.path.join(out, "rep.json")))
     s["lfc"] = (rep.get("deblur") or {}).get("low_frequency_change_stops")
     s["clfc"] = (rep.get("deblur") or {}).get("crop_low_frequency_change_stops")
@@ -140,7 +156,9 @@ def main():
                 a.subpixel)
         if r:
             s, dt, ks, out = r
-            kt = " ".join(f"{n:.2f}/{sz}" for n, sz in ks)
+            kt = " ".join(f"{n:.2f}/{sz}" for n, sz, _ in ks)
+            if a.subpixel and ks:
+                kt += "  subpixel ncc " + " ".join(f"{q:.2f}" for _, _, q in ks)
             print(f"{name:28s} deblur   lfc {s['lfc']} clfc {s['clfc']} psnr {s['psnr_mu']:.2f} ssim {s['ssim_mu']:.3f} log2 {s['log2_rmse']:.3f} curve {s['curve']:.4f} {dt:.1f}s  ncc {kt}  ({out}) {s.get('wide', '')} {s.get('subpx', '')}", flush=True)
 
 
