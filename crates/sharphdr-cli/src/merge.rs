@@ -79,8 +79,8 @@ pub struct Args {
     #[arg(long = "kernel-size")]
     pub kernel_size: Option<usize>,
     /// Parameter preset: `fast` (2 deblur iterations, 256 px crop, shorter solves),
-    /// `balanced` (the library defaults), `best` (up to 12 iterations, 512 px crop, longer
-    /// solves). --params and explicit flags go on top. Default balanced.
+    /// `balanced` (the library defaults), `best` (balanced with a longer final solve and more
+    /// response samples). --params and explicit flags go on top. Default balanced.
     #[arg(long, value_enum)]
     pub preset: Option<crate::params::Preset>,
     /// TOML parameter file loaded on top of --preset (see --help for every key).

@@ -40,8 +40,8 @@ pub enum Preset {
     /// The library defaults.
     #[default]
     Balanced,
-    /// Up to 12 deblur iterations on a 512 px crop, longer solves, tolerance 0.005, 2000
-    /// response samples.
+    /// The balanced deblurring with 24 final green steps instead of 12 and 2000 response
+    /// samples (within noise of balanced on the dev brackets; see [`Settings::preset`]).
     Best,
 }
 
@@ -72,13 +72,17 @@ impl Settings {
                 s.response.samples = 500;
             }
             Preset::Best => {
-                s.deblur.max_iterations = 12;
-                s.deblur.tolerance = 0.005;
-                s.deblur.crop_size = 512;
-                s.deblur.latent_iterations = 40;
-                s.deblur.final_iterations = 40;
-                s.deblur.final_colour_iterations = 10;
-                s.deblur.kernel_iterations = 200;
+                // the balanced loop: on the ten blurred dev evaluation brackets (2026-12-21)
+                // the loop's longer settings lost (12 iterations, tolerance 0.005, a 512 px
+                // crop, 40 latent and 200 kernel steps, 40 / 10 final steps: levin5 25.58 /
+                // 0.797 / 0.504 PSNR-mu / SSIM-mu / log2 against balanced's 26.19 / 0.829 /
+                // 0.465, Desk- and StillLife-levin5 rejected by the guard and
+                // Grace_Cathedral-levin5's wrong kernels accepted; camera3 the same), and so
+                // did 40 / 10 final steps alone (Desk-levin5 rejected, levin5 26.03). These
+                // settings score 26.21 / 0.831 / 0.462 and camera3 25.56 / 0.801 / 0.497
+                // (balanced 25.59 / 0.801 / 0.496): within noise of balanced, at about its
+                // cost; kept as the preset that spends more where it did not measure worse
+                s.deblur.final_iterations = 24;
                 s.response.samples = 2000;
             }
         }

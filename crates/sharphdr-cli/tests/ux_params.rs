@@ -87,7 +87,7 @@ fn presets_file_and_flags_layer_in_order() {
     let f = write_bracket(d.path(), &[0.25, 1.0, 4.0], 64, 48);
     let read = |name: &str| std::fs::read_to_string(d.path().join(name)).unwrap();
     // presets alone (--no-deblur keeps it quick; the deblur values are still written)
-    for (preset, iters) in [("fast", 2), ("balanced", 4), ("best", 12)] {
+    for (preset, iters) in [("fast", 10), ("balanced", 12), ("best", 24)] {
         let out = d.path().join(format!("{preset}.exr"));
         ok(&merge(
             &f,
@@ -96,7 +96,7 @@ fn presets_file_and_flags_layer_in_order() {
         ));
         let t = read(&format!("{preset}.params.toml"));
         assert!(
-            t.contains(&format!("max_iterations = {iters}\n")),
+            t.contains(&format!("\nfinal_iterations = {iters}\n")),
             "{preset}: {t}"
         );
         assert!(t.contains("deblur = false"), "{t}");
@@ -127,7 +127,7 @@ fn presets_file_and_flags_layer_in_order() {
     assert!(t.contains("kernel_size = 5\n"), "flag beats file: {t}");
     assert!(t.contains("max_iterations = 3\n"), "file beats preset: {t}");
     assert!(t.contains("smoothness = 20.0\n"), "{t}");
-    assert!(t.contains("crop_size = 512\n"), "preset value kept: {t}");
+    assert!(t.contains("\nfinal_iterations = 24\n"), "preset value kept: {t}");
 }
 
 #[test]
