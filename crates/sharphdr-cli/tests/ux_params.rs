@@ -127,7 +127,10 @@ fn presets_file_and_flags_layer_in_order() {
     assert!(t.contains("kernel_size = 5\n"), "flag beats file: {t}");
     assert!(t.contains("max_iterations = 3\n"), "file beats preset: {t}");
     assert!(t.contains("smoothness = 20.0\n"), "{t}");
-    assert!(t.contains("\nfinal_iterations = 24\n"), "preset value kept: {t}");
+    assert!(
+        t.contains("\nfinal_iterations = 24\n"),
+        "preset value kept: {t}"
+    );
 }
 
 #[test]
