@@ -41,7 +41,7 @@ pub enum Preset {
     #[default]
     Balanced,
     /// The balanced deblurring with 24 final green steps instead of 12 and 2000 response
-    /// samples (within noise of balanced on the dev brackets; see [`Settings::preset`]).
+    /// samples (scores within noise of balanced on the dev evaluation brackets)
     Best,
 }
 
