@@ -37,6 +37,10 @@ def ncc(a, b):
     return float(c.max() / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-300))
 
 
+# the fractional shifts both sub-pixel searches try: quarter pixels, |d| <= 1/2
+QUARTER_SHIFTS = np.arange(-0.5, 0.51, 0.25)
+
+
 def ncc_subpixel(est, true, n=128):
     """ncc() of est against the true kernel moved by the best quarter-pixel shift, |d| <= 1/2
     (an exact Fourier shift on an n x n zero-padded grid, so the true kernel is not smoothed)."""
@@ -44,8 +48,8 @@ def ncc_subpixel(est, true, n=128):
     pad = np.zeros((n, n)); pad[:t.shape[0], :t.shape[1]] = t
     spec = np.fft.fft2(pad); u = np.fft.fftfreq(n)
     best = -1.0
-    for fy in np.arange(-0.5, 0.51, 0.25):
-        for fx in np.arange(-0.5, 0.51, 0.25):
+    for fy in QUARTER_SHIFTS:
+        for fx in QUARTER_SHIFTS:
             moved = np.real(np.fft.ifft2(spec * np.exp(-2j * np.pi * (u[None, :] * fx + u[:, None] * fy))))
             best = max(best, ncc(est, moved))
     return best
@@ -69,8 +73,8 @@ def subpixel_best(img, gt, lum_range):
     from scipy.ndimage import shift as nd_shift
     img = np.nan_to_num(np.asarray(img, np.float64), nan=0, posinf=0, neginf=0)
     best = None
-    for fy in np.arange(-0.5, 0.51, 0.25):
-        for fx in np.arange(-0.5, 0.51, 0.25):
+    for fy in QUARTER_SHIFTS:
+        for fx in QUARTER_SHIFTS:
             moved = np.stack([nd_shift(img[..., c], (fy, fx), order=3, mode="nearest")
                               for c in range(img.shape[2])], -1)
             s = score.score(np.maximum(moved, 0), gt, lum_range=lum_range)
