@@ -502,9 +502,9 @@ pub fn run(a: Args) -> Result<(), Failure> {
         }
         None => None,
     };
-    let alignment_in = match &a.alignment_in {
-        Some(p) => Some(read_alignment(p, &bracket)?),
-        None => loaded.alignment,
+    let (alignment_in, alignment_checks) = match &a.alignment_in {
+        Some(p) => (Some(read_alignment(p, &bracket)?), None),
+        None => (loaded.alignment, loaded.checks),
     };
     // the estimates made while loading are for their own reference (the same rule as below)
     let reference = if alignment_in.is_some() && a.alignment_in.is_none() {
@@ -520,6 +520,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         reference,
         no_align: !settings.stages.align,
         alignment_in,
+        alignment_checks,
         response_in,
         deblur,
         kernels_in,
@@ -657,6 +658,22 @@ pub fn run(a: Args) -> Result<(), Failure> {
             "reference": rec.reference,
             "frames": frames_info,
             "alignment": rec.alignment,
+            // per frame: which candidate motion won and against what (null: the reference,
+            // given motions, no alignment)
+            "alignment_checks": rec.alignment_checks.iter().enumerate().map(|(i, c)| c.map(|c| {
+                let chained = settings.align.chain_short && i + 1 < rec.reference;
+                serde_json::json!({
+                    "candidate": c.candidate.name(),
+                    "against": if chained { i + 1 } else { rec.reference },
+                    "score": c.score,
+                    "identity_score": c.identity_score,
+                    "z": c.z,
+                    "confidence": c.confidence,
+                    "usable": c.usable,
+                    "tiles": c.tiles,
+                    "verified": c.tiles >= sharphdr::align::verify::MIN_TILES,
+                })
+            })).collect::<Vec<_>>(),
             "milliseconds": stages,
             "warnings": rec.warnings,
             "deblur": if !settings.stages.deblur { serde_json::Value::Null } else {

@@ -24,6 +24,10 @@ pub struct Params {
     /// Use these motions (one per frame, sorted order, see [`Transform`]) instead of
     /// estimating them (a known alignment: a previous run's report, or a simulation's truth).
     pub alignment_in: Option<Vec<Transform>>,
+    /// With `alignment_in`: the checks that chose those motions, when they are this
+    /// library's own estimates made elsewhere ([`load_and_align`]), reported as
+    /// [`Reconstruction::alignment_checks`].
+    pub alignment_checks: Option<Vec<Option<align::Check>>>,
     pub align: AlignParams,
     pub response: ResponseParams,
     /// Use this response instead of recovering one.
@@ -65,6 +69,10 @@ pub struct Reconstruction {
     pub response: ResponseCurve,
     /// Per frame (sorted order), its motion against the reference.
     pub alignment: Vec<Transform>,
+    /// Per frame (sorted order), how its motion was chosen among the candidates
+    /// ([`align::verify`]; a chained frame's: its link to the next longer frame); `None` for
+    /// the reference, given motions and a bracket not aligned.
+    pub alignment_checks: Vec<Option<align::Check>>,
     /// Per pixel, the frame the merge trusted most.
     pub trusted: Plane<u8>,
     /// Index of the reference frame (sorted order).
@@ -174,6 +182,7 @@ pub fn reconstruct_with(
         total: n,
     });
     let mut alignment = vec![Transform::default(); n];
+    let mut alignment_checks: Vec<Option<align::Check>> = vec![None; n];
     if let Some(given) = &params.alignment_in {
         if given.len() != n {
             return Err(Error::InvalidParameter(format!(
@@ -190,6 +199,11 @@ pub fn reconstruct_with(
             )));
         }
         alignment.clone_from(given);
+        if let Some(c) = &params.alignment_checks {
+            if c.len() == n {
+                alignment_checks.clone_from(c);
+            }
+        }
     } else if !params.no_align {
         // the reference's pyramid and smoothed refinement levels are made once for all frames
         // (the same estimates as align::estimate per frame, bit for bit)
@@ -205,7 +219,7 @@ pub fn reconstruct_with(
         let order: Vec<usize> = (0..n).filter(|&i| i != reference).collect();
         for group in order.chunks(align_at_once.max(1)) {
             use rayon::prelude::*;
-            let estimates: Vec<Result<Transform>> = group
+            let estimates: Vec<Result<align::Estimate>> = group
                 .par_iter()
                 .map(|&i| {
                     let frames = bracket.frames();
@@ -213,14 +227,16 @@ pub fn reconstruct_with(
                         Err(Error::Cancelled)
                     } else if chained(i) {
                         align::Reference::from_plane(frames[i + 1].codes.guide(), &params.align)?
-                            .estimate_codes(&frames[i].codes)
+                            .estimate_codes_checked(&frames[i].codes)
                     } else {
-                        prepared.estimate_codes(&frames[i].codes)
+                        prepared.estimate_codes_checked(&frames[i].codes)
                     }
                 })
                 .collect();
             for (&i, e) in group.iter().zip(estimates) {
-                alignment[i] = e?;
+                let e = e?;
+                alignment[i] = e.transform;
+                alignment_checks[i] = Some(e.check);
             }
         }
         drop(prepared);
@@ -467,6 +483,7 @@ pub fn reconstruct_with(
         crop_low_frequency_change,
         response: curve,
         alignment,
+        alignment_checks,
         trusted: merged.trusted,
         reference,
         timings,

@@ -5,12 +5,14 @@
 pub mod mtb;
 pub mod refine;
 pub mod rigid;
+pub mod verify;
 
 use crate::error::{Error, Result};
 use crate::image::{CodeData, Codes, Image, Plane};
 use rayon::prelude::*;
 
 pub use rigid::warp;
+pub use verify::{Candidate, Check, Estimate};
 
 /// A rigid motion of a frame against the reference: a scene point at pixel p of the reference
 /// appears in the frame at `A (p - c) + c + (dx, dy)`, `c` the image centre,
@@ -330,6 +332,9 @@ pub struct Reference {
     bitmaps: std::sync::Mutex<Vec<(usize, u64, std::sync::Arc<mtb::Mtb>)>>,
     /// Per level, the histogram of the pyramid's level, made on first use.
     hists: Vec<std::sync::OnceLock<mtb::Histogram>>,
+    /// The check of every frame's candidates ([`verify`]) at the finest refinement level,
+    /// made on first use.
+    scorer: std::sync::OnceLock<verify::Scorer>,
 }
 
 /// One level of a moving frame for the bitmap search: its size and its cleaned values along
@@ -416,12 +421,19 @@ impl Reference {
             refine_levels: std::sync::OnceLock::new(),
             bitmaps: std::sync::Mutex::new(Vec::new()),
             hists: (0..=levels).map(|_| std::sync::OnceLock::new()).collect(),
+            scorer: std::sync::OnceLock::new(),
         })
     }
 
     /// The motion of `moving` (same size as the reference) against the reference; see
     /// [`estimate`].
     pub fn estimate(&self, moving: &Plane<f32>) -> Result<Transform> {
+        Ok(self.estimate_checked(moving)?.transform)
+    }
+
+    /// [`Reference::estimate`] with the check that chose the motion among its candidates
+    /// ([`verify`]).
+    pub fn estimate_checked(&self, moving: &Plane<f32>) -> Result<Estimate> {
         self.check_size(moving.width(), moving.height())?;
         let mov_pyr = clean_pyramid(moving, self.levels, self.mtb_end == 0);
         let (w, h) = self.size;
@@ -442,9 +454,14 @@ impl Reference {
     /// level and the clipping fractions come from the codes in one pass, and a full-resolution
     /// bitmap search samples the codes.
     pub fn estimate_codes(&self, moving: &Codes) -> Result<Transform> {
+        Ok(self.estimate_codes_checked(moving)?.transform)
+    }
+
+    /// [`Reference::estimate_codes`] with the check that chose the motion ([`verify`]).
+    pub fn estimate_codes_checked(&self, moving: &Codes) -> Result<Estimate> {
         self.check_size(moving.width(), moving.height())?;
         if self.mtb_end == 0 {
-            return self.estimate(&moving.guide());
+            return self.estimate_checked(&moving.guide());
         }
         let (l1, clip) = half_level_of_codes(moving);
         let v = extend_pyramid(vec![Plane::new(0, 0), l1], self.levels);
@@ -512,12 +529,16 @@ impl Reference {
     /// trusted) its full-resolution level.
     fn estimate_from<S: Fn(usize, usize, &mut [f32]) + Sync>(
         &self,
-        mov_pyr: Vec<Plane<f32>>,
+        mut mov_pyr: Vec<Plane<f32>>,
         cm: (f64, f64),
         moving_full: &dyn Fn() -> MovingLevel<S>,
-    ) -> Result<Transform> {
+    ) -> Result<Estimate> {
         let params = &self.params;
         let (levels, refine_start) = (self.levels, self.refine_start);
+        let scorer = self
+            .scorer
+            .get_or_init(|| verify::Scorer::new(&self.pyr[self.refine_end], self.refine_end));
+        let choose = |level: &Plane<f32>, c: &[(Candidate, Transform)]| scorer.choose(level, c);
 
         // ---- bitmap search, coarse to fine ----
         let quantile = mtb::pair_quantile_of(self.clip, cm);
@@ -526,17 +547,19 @@ impl Reference {
             t = self.bitmap_level(l, &plane_level(&mov_pyr[l]), t, quantile, 2);
         }
         if !params.subpixel {
-            return Ok(t);
+            return Ok(choose(&mov_pyr[scorer.level()], &[(Candidate::Bitmap, t)]));
         }
 
         // ---- Gauss-Newton refinement, coarse to fine ----
         let coarse_t = t;
+        let mut refined = None;
         let mut trusted = false;
         // (a reference too dim or clipped to leave MIN_REFINE_USABLE usable at the finest
         // level would fail the test below whatever the frame: not run)
         if self.refine_bound >= MIN_REFINE_USABLE {
             if let Some(r) = self.refine_from(&mov_pyr, t) {
                 t = r.0;
+                refined = Some(r.0);
                 trusted = r.1 >= MIN_REFINE_USABLE;
             }
         }
@@ -549,9 +572,16 @@ impl Reference {
         {
             trusted = false;
         }
+        // the refinement's result is a candidate when it is trusted; the bitmaps' always
+        // (the refinement's first: the check takes the first measurably better than none)
+        let mut cands = Vec::new();
+        if let (Some(r), true) = (refined, trusted) {
+            cands.push((Candidate::Refined, r));
+        }
+        cands.push((Candidate::Bitmap, coarse_t));
         if trusted || self.mtb_end == 0 {
             // (with `mtb_end` 0 the bitmaps above were at full resolution already)
-            return Ok(if trusted { t } else { coarse_t });
+            return Ok(choose(&mov_pyr[scorer.level()], &cands));
         }
         // too few usable pixels (a dim or mostly clipped pair): the bitmaps, which need no
         // mid-tones, go on to full resolution from their own estimate
@@ -563,8 +593,10 @@ impl Reference {
         for l in (1..self.mtb_end).rev() {
             t = self.bitmap_level(l, &plane_level(&mov_pyr[l]), t, quantile, 1);
         }
+        let score_level = std::mem::replace(&mut mov_pyr[scorer.level()], Plane::new(0, 0));
         drop(mov_pyr);
-        Ok(self.bitmap_level(0, &moving_full(), t, quantile, 0))
+        let t = self.bitmap_level(0, &moving_full(), t, quantile, 0);
+        Ok(choose(&score_level, &[(Candidate::Bitmap, t)]))
     }
 
     /// One level of the bitmap search: the full search at the coarsest level, else +-1 pixel

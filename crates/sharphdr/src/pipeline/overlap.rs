@@ -41,6 +41,10 @@ pub struct Loaded {
     /// estimates alongside the decoding, a file whose metadata failed, or any estimate
     /// failing: `reconstruct` then estimates, and reports, as usual).
     pub alignment: Option<Vec<Transform>>,
+    /// Per frame (sorted order, `None` for the reference), the check that chose its motion (a
+    /// chained frame's: its link to the next longer frame); with `alignment`, to be passed as
+    /// [`super::Params::alignment_checks`].
+    pub checks: Option<Vec<Option<align::Check>>>,
     /// The reference (sorted order) of `alignment`.
     pub reference: usize,
     /// Wall time until the last frame was decoded, ms.
@@ -69,6 +73,7 @@ pub fn load_and_align(
         Ok(Loaded {
             bracket,
             alignment: None,
+            checks: None,
             reference,
             decode_ms: t0.elapsed().as_secs_f64() * 1e3,
             align_ms: 0.0,
@@ -198,13 +203,17 @@ pub fn load_and_align(
         .map(|f| f.index)
         .eq(order.iter().copied());
     let mut alignment = vec![Transform::default(); n];
+    let mut checks = vec![None; n];
     let mut complete = same_order && matches!(prepared.into_inner(), Some(Ok(_)));
     for (s, e) in estimates.into_iter().enumerate() {
         if s == reference {
             continue;
         }
         match e.into_inner() {
-            Some(Ok(t)) => alignment[s] = t,
+            Some(Ok(e)) => {
+                alignment[s] = e.transform;
+                checks[s] = Some(e.check);
+            }
             _ => complete = false,
         }
     }
@@ -215,6 +224,7 @@ pub fn load_and_align(
     Ok(Loaded {
         bracket,
         alignment: complete.then_some(alignment),
+        checks: complete.then_some(checks),
         reference,
         decode_ms,
         align_ms,
@@ -246,7 +256,7 @@ struct Ctx<'x> {
     /// Per sorted position.
     decoded: Vec<OnceLock<Result<Codes>>>,
     prepared: OnceLock<Result<align::Reference>>,
-    estimates: Vec<OnceLock<Result<Transform>>>,
+    estimates: Vec<OnceLock<Result<align::Estimate>>>,
     flags: Mutex<Flags>,
 }
 
@@ -334,10 +344,10 @@ fn estimate_job(cx: &Ctx<'_>, s: usize) {
         _ if cx.cancel.is_cancelled() => Err(Error::Cancelled),
         (Some(c), _) if cx.chained(s) => match cx.codes(s + 1) {
             Some(next) => align::Reference::from_plane(next.guide(), cx.params)
-                .and_then(|r| r.estimate_codes(c)),
+                .and_then(|r| r.estimate_codes_checked(c)),
             None => Err(Error::Cancelled),
         },
-        (Some(c), Some(Ok(r))) => r.estimate_codes(c),
+        (Some(c), Some(Ok(r))) => r.estimate_codes_checked(c),
         _ => Err(Error::Cancelled),
     };
     let _ = cx.estimates[s].set(e);

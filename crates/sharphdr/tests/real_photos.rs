@@ -1,0 +1,127 @@
+//! Real photographs (`../shared/data`): Debevec's registered memorial frames, whose true motion
+//! is zero, scored against his radiance map; the frobisher tripod bracket. The classic path
+//! (the library's default parameters, no deblurring), as `../shared/eval/real.py` measures it.
+//! Skipped with a message when the data is missing, unless `SHARPHDR_REQUIRE_DATA` is set.
+
+use sharphdr::score::{score, ScoreParams};
+use sharphdr::{io, reconstruct, Params, Seconds, Transform};
+use std::path::{Path, PathBuf};
+
+fn data() -> Option<PathBuf> {
+    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
+    if d.join("brackets/memorial/exposures.txt").exists() {
+        return Some(d);
+    }
+    if std::env::var_os("SHARPHDR_REQUIRE_DATA").is_some() {
+        panic!("{} missing (SHARPHDR_REQUIRE_DATA is set)", d.display());
+    }
+    eprintln!("skipped: {} missing", d.display());
+    None
+}
+
+/// The largest displacement of `t` over the corners of a `w` x `h` frame, pixels.
+fn worst_motion(t: &Transform, w: usize, h: usize) -> f64 {
+    let (s, c) = t.theta_deg.to_radians().sin_cos();
+    let (cx, cy) = ((w as f64 - 1.0) / 2.0, (h as f64 - 1.0) / 2.0);
+    [
+        (0.0, 0.0),
+        (w as f64 - 1.0, 0.0),
+        (0.0, h as f64 - 1.0),
+        (w as f64 - 1.0, h as f64 - 1.0),
+    ]
+    .iter()
+    .map(|&(x, y)| {
+        let (px, py) = (x - cx, y - cy);
+        let (qx, qy) = (c * px + s * py + t.dx, -s * px + c * py + t.dy);
+        ((qx - px).powi(2) + (qy - py).powi(2)).sqrt()
+    })
+    .fold(0.0, f64::max)
+}
+
+fn memorial(d: &Path, nums: &[u32]) -> (Vec<PathBuf>, Vec<Seconds>) {
+    let m = d.join("brackets/memorial");
+    let text = std::fs::read_to_string(m.join("exposures.txt")).unwrap();
+    let times: std::collections::HashMap<String, f64> = text
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| {
+            let mut it = l.split_whitespace();
+            (
+                it.next().unwrap().to_string(),
+                it.next().unwrap().parse().unwrap(),
+            )
+        })
+        .collect();
+    nums.iter()
+        .map(|n| {
+            let f = format!("memorial00{n}.png");
+            (m.join(&f), Seconds(times[&f]))
+        })
+        .unzip()
+}
+
+/// Registered frames get no motion (at most 0.5 px at the corners) and score within 0.3 dB
+/// PSNR-mu of the unaligned merge against the radiance map. Before the candidates were
+/// checked against the identity, frame 0069 was estimated 44 px and 2.5 degrees off and the
+/// five-frame merge scored 22.2 dB against the unaligned 39.0.
+#[test]
+fn memorial_registered_frames_stay_put() {
+    let Some(d) = data() else { return };
+    let gt = io::read_radiance(&d.join("hdr_gt/memorial.hdr")).unwrap();
+    for nums in [&[66u32, 67, 68, 69, 70][..], &[65, 67, 69]] {
+        let (paths, times) = memorial(&d, nums);
+        let run = |no_align: bool| {
+            let b = io::load_bracket(&paths, Some(&times)).unwrap();
+            let p = Params {
+                no_align,
+                ..Params::default()
+            };
+            reconstruct(b, &p, &mut |_| {}).unwrap()
+        };
+        let aligned = run(false);
+        let (w, h) = (aligned.radiance.width(), aligned.radiance.height());
+        for (i, t) in aligned.alignment.iter().enumerate() {
+            let m = worst_motion(t, w, h);
+            assert!(
+                m <= 0.5,
+                "{nums:?} frame {i}: {t:?} moves {m:.2} px (truth 0)"
+            );
+        }
+        // every frame but the reference was checked, and the identity's score reported
+        for (i, c) in aligned.alignment_checks.iter().enumerate() {
+            assert_eq!(
+                c.is_none(),
+                i == aligned.reference,
+                "{nums:?} frame {i}: {c:?}"
+            );
+        }
+        let a = score(&aligned.radiance, &gt, &ScoreParams::default()).unwrap();
+        let u = score(&run(true).radiance, &gt, &ScoreParams::default()).unwrap();
+        assert!(
+            a.psnr_mu >= u.psnr_mu - 0.3,
+            "{nums:?}: PSNR-mu {:.2} aligned, {:.2} unaligned",
+            a.psnr_mu,
+            u.psnr_mu
+        );
+    }
+}
+
+/// A tripod bracket (JPEG, EXIF times): at most 0.3 px of motion at the corners.
+#[test]
+fn frobisher_tripod_bracket_stays_put() {
+    let Some(d) = data() else { return };
+    let dir = d.join("brackets/frobisher_001");
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "jpg"))
+        .collect();
+    paths.sort();
+    let b = io::load_bracket(&paths, None).unwrap();
+    let (w, h) = (b.width(), b.height());
+    let rec = reconstruct(b, &Params::default(), &mut |_| {}).unwrap();
+    for (i, t) in rec.alignment.iter().enumerate() {
+        let m = worst_motion(t, w, h);
+        assert!(m <= 0.3, "frame {i}: {t:?} moves {m:.2} px");
+    }
+}
