@@ -20,6 +20,8 @@
 //! parallel (rayon); every row and column is transformed independently, so the result does
 //! not depend on the number of threads.
 
+pub(crate) mod real64;
+
 use crate::image::Plane;
 use rayon::prelude::*;
 use realfft::num_complex::Complex;

@@ -559,6 +559,102 @@ pub fn write_ldr(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result
     })
 }
 
+/// A minimal EXIF APP1 segment (little-endian TIFF): ExposureTime `t` seconds, FNumber 8,
+/// ISO 100, so that readers find the exposure without `--times`.
+fn exif_app1(t: f64) -> Vec<u8> {
+    let (num, den): (u32, u32) = if t < 1.0 && ((1.0 / t) - (1.0 / t).round()).abs() < 1e-9 / t {
+        (1, (1.0 / t).round() as u32)
+    } else {
+        (
+            (t * 1e6).round().clamp(1.0, u32::MAX as f64) as u32,
+            1_000_000,
+        )
+    };
+    let mut tiff: Vec<u8> = Vec::with_capacity(84);
+    let u16le = |v: &mut Vec<u8>, x: u16| v.extend_from_slice(&x.to_le_bytes());
+    let u32le = |v: &mut Vec<u8>, x: u32| v.extend_from_slice(&x.to_le_bytes());
+    tiff.extend_from_slice(b"II*\0");
+    u32le(&mut tiff, 8);
+    // IFD0 at 8: one entry, the Exif IFD pointer
+    u16le(&mut tiff, 1);
+    u16le(&mut tiff, 0x8769);
+    u16le(&mut tiff, 4); // LONG
+    u32le(&mut tiff, 1);
+    u32le(&mut tiff, 26);
+    u32le(&mut tiff, 0);
+    // Exif IFD at 26: three entries, then the two rationals at 68 and 76
+    u16le(&mut tiff, 3);
+    for (tag, typ, val) in [(0x829A, 5u16, 68u32), (0x829D, 5, 76), (0x8827, 3, 100)] {
+        u16le(&mut tiff, tag);
+        u16le(&mut tiff, typ);
+        u32le(&mut tiff, 1);
+        u32le(&mut tiff, val);
+    }
+    u32le(&mut tiff, 0);
+    u32le(&mut tiff, num);
+    u32le(&mut tiff, den);
+    u32le(&mut tiff, 8);
+    u32le(&mut tiff, 1);
+    let mut seg = vec![0xFF, 0xE1];
+    seg.extend_from_slice(&((2 + 6 + tiff.len()) as u16).to_be_bytes());
+    seg.extend_from_slice(b"Exif\0\0");
+    seg.extend_from_slice(&tiff);
+    seg
+}
+
+/// Writes a simulated frame (interleaved 8-bit RGB) atomically: `.png` (best compression) or
+/// `.jpg`/`.jpeg` (quality 95, with an EXIF block holding the exposure time `time` seconds,
+/// FNumber 8 and ISO 100).
+pub fn write_frame(path: &Path, width: usize, height: usize, rgb: &[u8], time: f64) -> Result<()> {
+    use image::ImageEncoder;
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
+    if rgb.len() != width * height * 3 {
+        return Err(Error::InvalidParameter(format!(
+            "{}: {} bytes do not make a {width}x{height} RGB image",
+            path.display(),
+            rgb.len()
+        )));
+    }
+    let mut buf: Vec<u8> = Vec::new();
+    let res = match ext.as_str() {
+        "png" => image::codecs::png::PngEncoder::new_with_quality(
+            &mut buf,
+            image::codecs::png::CompressionType::Best,
+            image::codecs::png::FilterType::Adaptive,
+        )
+        .write_image(
+            rgb,
+            width as u32,
+            height as u32,
+            image::ExtendedColorType::Rgb8,
+        ),
+        "jpg" | "jpeg" => image::codecs::jpeg::JpegEncoder::new_with_quality(&mut buf, 95)
+            .write_image(
+                rgb,
+                width as u32,
+                height as u32,
+                image::ExtendedColorType::Rgb8,
+            ),
+        _ => {
+            return Err(Error::InvalidParameter(format!(
+                "{}: unknown frame format; expected .png or .jpg",
+                path.display()
+            )))
+        }
+    };
+    res.map_err(|e| Error::io(path, std::io::Error::other(e.to_string())))?;
+    if ext != "png" && buf.len() > 2 {
+        let app1 = exif_app1(time);
+        buf.splice(2..2, app1);
+    }
+    crate::io::atomic_write(path, |tmp| {
+        std::fs::write(tmp, &buf).map_err(|e| Error::io(tmp, e))
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
