@@ -1,7 +1,8 @@
 //! A validated exposure bracket: frames of one size, distinct exposures, sorted short to long.
 
+use crate::align::Transform;
 use crate::error::{Error, Result};
-use crate::image::Codes;
+use crate::image::{Codes, Image, Plane};
 use std::path::PathBuf;
 
 /// A duration in seconds (exposure time). Always finite and positive once validated.
@@ -175,6 +176,98 @@ impl Bracket {
     pub fn default_reference(&self) -> usize {
         default_reference_of(self.frames.len())
     }
+}
+
+/// Checks the shapes shared by [`crate::response::recover`] and the merge: same count of frames, masks and
+/// exposures, same sizes and channel counts, positive finite exposures.
+pub(crate) fn check_inputs(frames: &[Image], valid: &[Plane<u8>], exposures: &[f64]) -> Result<()> {
+    if frames.is_empty() {
+        return Err(Error::Bracket("no frames given".into()));
+    }
+    if valid.len() != frames.len() || exposures.len() != frames.len() {
+        return Err(Error::InvalidParameter(format!(
+            "{} frames but {} validity masks and {} exposures; expected one of each per frame",
+            frames.len(),
+            valid.len(),
+            exposures.len()
+        )));
+    }
+    let (w, h, nc) = (
+        frames[0].width(),
+        frames[0].height(),
+        frames[0].n_channels(),
+    );
+    if nc != 1 && nc != 3 {
+        return Err(Error::Bracket(format!(
+            "frames have {nc} channels; expected 1 (grey) or 3 (RGB)"
+        )));
+    }
+    for (i, (f, v)) in frames.iter().zip(valid).enumerate() {
+        if f.width() != w || f.height() != h || f.n_channels() != nc {
+            return Err(Error::Bracket(format!(
+                "frame {i} is {}x{} with {} channel(s); frame 0 is {w}x{h} with {nc}",
+                f.width(),
+                f.height(),
+                f.n_channels()
+            )));
+        }
+        if v.width() != w || v.height() != h {
+            return Err(Error::InvalidParameter(format!(
+                "validity mask {i} is {}x{}; expected {w}x{h}",
+                v.width(),
+                v.height()
+            )));
+        }
+    }
+    check_exposures(exposures)
+}
+
+/// Checks the shapes shared by [`crate::merge::merge_warped`] and the response recovery on compact frames:
+/// at least one frame, one transform and one exposure per frame, one size and channel count,
+/// positive finite exposures.
+pub(crate) fn check_compact_inputs(
+    codes: &[Codes],
+    transforms: &[Transform],
+    exposures: &[f64],
+) -> Result<()> {
+    let n = codes.len();
+    if n == 0 {
+        return Err(Error::Bracket("no frames given".into()));
+    }
+    if transforms.len() != n || exposures.len() != n {
+        return Err(Error::InvalidParameter(format!(
+            "{n} frames but {} transforms and {} exposures; expected one of each per frame",
+            transforms.len(),
+            exposures.len()
+        )));
+    }
+    let (w, h, nc) = (codes[0].width(), codes[0].height(), codes[0].n_channels());
+    for (i, f) in codes.iter().enumerate() {
+        if f.width() != w || f.height() != h || f.n_channels() != nc {
+            return Err(Error::Bracket(format!(
+                "frame {i} is {}x{} with {} channel(s); frame 0 is {w}x{h} with {nc}",
+                f.width(),
+                f.height(),
+                f.n_channels()
+            )));
+        }
+    }
+    check_exposures(exposures)
+}
+
+/// Refuses relative exposures that are not positive and finite (shared by the merge and the
+/// response recovery).
+pub(crate) fn check_exposures(exposures: &[f64]) -> Result<()> {
+    if let Some((i, t)) = exposures
+        .iter()
+        .enumerate()
+        .find(|(_, t)| !(t.is_finite() && **t > 0.0))
+    {
+        return Err(Error::InvalidParameter(format!(
+            "exposure {i} is {t}; expected a positive finite relative exposure"
+        )));
+    }
+    Ok(())
 }
 
 /// [`Bracket::default_reference`] of a bracket of `n` frames (sorted position), before the

@@ -1,5 +1,5 @@
-//! The AVX2 kernel of the fused 8-bit RGB warp + merge ([`super::merge_fused_rgb8`]): eight
-//! output pixels at a time, the same operations as [`super::fused_pixel`] lane by lane, so
+//! The AVX2 kernel of the fused 8-bit RGB warp + merge ([`super::fused::merge_fused_rgb8`]): eight
+//! output pixels at a time, the same operations as [`super::fused::fused_pixel`] lane by lane, so
 //! the same bits.
 //!
 //! Why `unsafe` (the crate's only use): the warp's bilinear reads and the per-code table
@@ -18,7 +18,7 @@
 //! written with the operand order that matches `clamp` and `max` on these non-negative,
 //! non-NaN values; lanes outside a frame get weight 0, which adds `+0` to the non-negative
 //! sums (as skipping them does); the no-weight fallback (a zero denominator) reads the same
-//! frame, chosen lane by lane as [`super::fallback`] does, through the scalar
+//! frame, chosen lane by lane as [`super::rows::fallback`] does, through the scalar
 //! [`super::lookup`]. The tests compare the paths bit for bit.
 #![allow(unsafe_code)]
 

@@ -84,50 +84,6 @@ impl Default for ResponseParams {
     }
 }
 
-/// Checks the shapes shared by [`recover`] and the merge: same count of frames, masks and
-/// exposures, same sizes and channel counts, positive finite exposures.
-pub(crate) fn check_inputs(frames: &[Image], valid: &[Plane<u8>], exposures: &[f64]) -> Result<()> {
-    if frames.is_empty() {
-        return Err(Error::Bracket("no frames given".into()));
-    }
-    if valid.len() != frames.len() || exposures.len() != frames.len() {
-        return Err(Error::InvalidParameter(format!(
-            "{} frames but {} validity masks and {} exposures; expected one of each per frame",
-            frames.len(),
-            valid.len(),
-            exposures.len()
-        )));
-    }
-    let (w, h, nc) = (
-        frames[0].width(),
-        frames[0].height(),
-        frames[0].n_channels(),
-    );
-    if nc != 1 && nc != 3 {
-        return Err(Error::Bracket(format!(
-            "frames have {nc} channels; expected 1 (grey) or 3 (RGB)"
-        )));
-    }
-    for (i, (f, v)) in frames.iter().zip(valid).enumerate() {
-        if f.width() != w || f.height() != h || f.n_channels() != nc {
-            return Err(Error::Bracket(format!(
-                "frame {i} is {}x{} with {} channel(s); frame 0 is {w}x{h} with {nc}",
-                f.width(),
-                f.height(),
-                f.n_channels()
-            )));
-        }
-        if v.width() != w || v.height() != h {
-            return Err(Error::InvalidParameter(format!(
-                "validity mask {i} is {}x{}; expected {w}x{h}",
-                v.width(),
-                v.height()
-            )));
-        }
-    }
-    crate::merge::check_exposures(exposures)
-}
-
 /// Half-width (codes) of the running mean applied after the monotone fit.
 const SMOOTH_RADIUS: usize = 2;
 
@@ -223,7 +179,7 @@ pub fn recover(
     reference: usize,
     params: &ResponseParams,
 ) -> Result<ResponseCurve> {
-    check_inputs(frames, valid, exposures)?;
+    crate::bracket::check_inputs(frames, valid, exposures)?;
     check_params(frames.len(), reference, params)?;
     let guide = frames[reference].guide_channel();
     let grid = sampling::Grid::new(guide.width(), guide.height());
@@ -255,7 +211,7 @@ pub fn recover_warped(
     reference: usize,
     params: &ResponseParams,
 ) -> Result<ResponseCurve> {
-    crate::merge::check_compact_inputs(codes, transforms, exposures)?;
+    crate::bracket::check_compact_inputs(codes, transforms, exposures)?;
     let (w, h, nc) = (codes[0].width(), codes[0].height(), codes[0].n_channels());
     check_params(codes.len(), reference, params)?;
     let mats: Vec<Option<[f64; 6]>> = transforms
