@@ -385,28 +385,10 @@ impl LinePlot {
 }
 
 /// The true response from `simulate`'s truth.json: `"curve_samples"`, f over
-/// linspace(0, 1, n) mapping relative exposure to code / 255.
+/// linspace(0, 1, n) mapping relative exposure to code / 255
+/// ([`sharphdr::synth::Truth::read_curve_samples`]).
 pub fn read_truth_curve(path: &Path) -> Result<Vec<f64>, Error> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    let v: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| Error::input(path, format!("not JSON: {e}")))?;
-    let samples = v
-        .get("curve_samples")
-        .and_then(|s| s.as_array())
-        .ok_or_else(|| {
-            Error::input(
-                path,
-                "expected a \"curve_samples\" array (simulate's truth.json)",
-            )
-        })?;
-    let f: Option<Vec<f64>> = samples.iter().map(|x| x.as_f64()).collect();
-    match f {
-        Some(f) if f.len() >= 2 => Ok(f),
-        _ => Err(Error::input(
-            path,
-            "\"curve_samples\" must hold at least two numbers",
-        )),
-    }
+    sharphdr::synth::Truth::read_curve_samples(path)
 }
 
 /// The truth curve as (log2 relative exposure, code), scaled like [`ResponseCurve`]: the
