@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Deblurring diagnostics on evaluation cases: score and kernel NCC against the truth.
 
-  python3 scripts/deblur_diag.py CASE_DIR... [--bin target/release/sharphdr] [--extra "--method default"]
+  python3 tools/deblur_diag.py CASE_DIR... [--bin target/release/sharphdr] [--extra "--method default"]
                                 [--truth-align] [--search 8] [--nonblind]
 
 For each case runs `sharphdr merge` twice (--no-deblur and with EXTRA), scores both with
