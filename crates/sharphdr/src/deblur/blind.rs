@@ -16,7 +16,7 @@ use std::time::Instant;
 
 /// First pass: an equation of a longer frame's kernel estimate is used only where at least this
 /// fraction of the kernel's footprint is measured by the shorter frames, dimensionless,
-/// `[0, 1]`. 0.5: enough equations for the short frames (see `docs/tuning-deblur.md`).
+/// `[0, 1]`. 0.5: enough equations for the short frames (see `docs/tuning.md` (Deblurring)).
 const FIRST_PASS_FOOTPRINT: f32 = 0.5;
 
 /// [`Method::Default`](super::Method::Default): returns the output and the response step's

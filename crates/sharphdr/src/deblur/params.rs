@@ -1,5 +1,5 @@
 //! The deblurring's parameters: [`Method`], [`Preconditioner`] and [`DeblurParams`] with its
-//! defaults and range checks. Why each default is what it is: `docs/tuning-deblur.md`.
+//! defaults and range checks. Why each default is what it is: `docs/tuning.md` (Deblurring).
 
 use crate::error::{Error, Result};
 use crate::response::weights::NoiseModel;
@@ -32,7 +32,7 @@ pub enum Preconditioner {
 
 /// Parameters of [`deblur`](super::deblur). `Default` gives the tuned values;
 /// [`DeblurParams::validate`] checks ranges. The measurements behind each default are in
-/// `docs/tuning-deblur.md`.
+/// `docs/tuning.md` (Deblurring).
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DeblurParams {
     /// Which method. Default [`Method::Default`].

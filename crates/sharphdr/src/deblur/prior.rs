@@ -8,7 +8,7 @@ use rayon::prelude::*;
 
 /// The precision below which (relative to the median of the positive precisions) a pixel
 /// counts as unmeasured for the prior's weight and the pull towards the merge, in the loop
-/// on the crop (see [`prior_terms`]); dimensionless, 1e-2 (`docs/tuning-deblur.md`).
+/// on the crop (see [`prior_terms`]); dimensionless, 1e-2 (`docs/tuning.md` (Deblurring)).
 pub(super) const MEASURED_PRECISION: f32 = 1e-2;
 
 /// The latent system's auxiliary terms on a window: prior weights `Omega` (the data precision
@@ -35,7 +35,7 @@ pub(super) fn prior_terms(
     // little data and a prior of the same weight is all but free (the solve runs off there
     // and the kernels get fitted to that). The loop on the crop uses MEASURED_PRECISION; the
     // final solve keeps every positive precision as measured (0), where the result is clamped
-    // to the merge's local range anyway (docs/tuning-deblur.md)
+    // to the merge's local range anyway (docs/tuning.md)
     let floor = if measured_precision <= 0.0 {
         0.0
     } else {
