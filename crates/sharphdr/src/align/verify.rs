@@ -9,9 +9,10 @@
 //! exposure where the response is close to a power law, and the correlation does not depend
 //! on the frames' contrast. Every candidate is scored on the same pixels (those valid under all
 //! of them), the frame's gradients sampled at the nearest pixel (no interpolation, which would
-//! smooth the frame's noise and favour any sub-pixel motion): the first candidate, in the
-//! estimator's order of preference, whose gain over the identity is at least `MIN_Z` standard
-//! errors (a jackknife over `TILE`-pixel tiles) replaces it. Where under `MIN_TILES` tiles
+//! smooth the frame's noise and favour any sub-pixel motion). The frame moves when some
+//! candidate's gain over the identity is at least `MIN_Z` standard errors (a jackknife over
+//! `TILE`-pixel tiles); it then takes the first candidate, in the estimator's order of
+//! preference, that scores above the identity. Where under `MIN_TILES` tiles
 //! measure the gain, the estimator's candidate stands, reported as unverified.
 
 use super::{refine, rigid, Transform};
@@ -74,9 +75,9 @@ pub struct Check {
     pub score: f64,
     /// The identity's gradient correlation on the same pixels.
     pub identity_score: f64,
-    /// The best non-identity candidate's gain in score over the identity, in standard errors
-    /// (a jackknife over tiles; 0 where too few tiles measure it); it replaces the identity
-    /// at [`MIN_Z`].
+    /// The applied candidate's gain in score over the identity (where the identity stands:
+    /// the estimator's first candidate's), in standard errors of a jackknife over tiles; 0
+    /// where too few tiles measure it. The frame moves when some candidate reaches [`MIN_Z`].
     pub z: f64,
     /// The fraction of the measured tiles that agree with the decision (the winner scores at
     /// least as high there as the identity, or, where the identity won, at least as high as
@@ -264,9 +265,9 @@ impl Scorer {
     }
 
     /// The candidate to apply among `candidates` (full-resolution motions, most preferred
-    /// first; the identity is always scored, listed or not): the first measurably better than
-    /// the identity, else the identity; from the moving frame's pyramid level
-    /// [`Scorer::level`].
+    /// first; the identity is always scored, listed or not): where some candidate is
+    /// measurably better than the identity, the first that scores above it; else the
+    /// identity. From the moving frame's pyramid level [`Scorer::level`].
     pub(crate) fn choose(
         &self,
         moving_level: &Plane<f32>,
@@ -406,16 +407,18 @@ impl Scorer {
             let down = d.iter().filter(|&&v| v <= 0.0).count();
             (z, up, down, k)
         };
-        // the first candidate, in the caller's order of preference, measurably better than
-        // the identity (the scores of different candidates are not compared with each other:
-        // nearest-pixel sampling favours whole-pixel shifts)
+        // the candidates' tests against the identity (the scores of different candidates are
+        // not compared with each other: nearest-pixel sampling favours whole-pixel shifts)
         let tests: Vec<(f64, usize, usize, usize)> = (1..cands.len()).map(test).collect();
         // (too few measured tiles to tell: the estimator's first candidate stands, unverified)
         let unmeasured = tests.first().is_some_and(|t| t.3 < MIN_TILES);
         let apply = if unmeasured {
             Some(1)
         } else {
-            (1..cands.len()).find(|&b| scores[b] > scores[0] && tests[b - 1].0 >= MIN_Z)
+            // whether to move: some candidate measurably better than the identity; which
+            // motion: the first that scores above the identity at all
+            let moves = (1..cands.len()).any(|b| scores[b] > scores[0] && tests[b - 1].0 >= MIN_Z);
+            (1..cands.len()).find(|&b| moves && scores[b] > scores[0])
         };
         let (k, z, agree, measured) = match apply {
             Some(b) => (b, tests[b - 1].0, tests[b - 1].1, tests[b - 1].3),
