@@ -45,48 +45,30 @@ pub enum Preset {
     Best,
 }
 
-impl Settings {
-    /// The parameters of a preset.
-    pub fn preset(p: Preset) -> Settings {
-        let mut s = Settings {
-            stages: Stages {
-                align: true,
-                // The joint deblurring is the default (issue 3): it beats the classic merge on
-                // the blurred dev sets and leaves the tripod set unchanged; where its result
-                // strays from the merge, the guard keeps the merge. `--no-deblur` turns it off.
-                deblur: true,
-            },
-            align: AlignParams::default(),
-            response: ResponseParams::default(),
-            deblur: DeblurParams::default(),
-        };
+impl From<Preset> for sharphdr::Preset {
+    fn from(p: Preset) -> sharphdr::Preset {
         match p {
-            Preset::Balanced => {}
-            Preset::Fast => {
-                s.deblur.max_iterations = 2;
-                s.deblur.crop_size = 256;
-                s.deblur.latent_iterations = 15;
-                s.deblur.final_iterations = 10;
-                s.deblur.final_colour_iterations = 1;
-                s.deblur.kernel_iterations = 40;
-                s.response.samples = 500;
-            }
-            Preset::Best => {
-                // the balanced loop: on the ten blurred dev evaluation brackets (2026-12-21)
-                // the loop's longer settings lost (12 iterations, tolerance 0.005, a 512 px
-                // crop, 40 latent and 200 kernel steps, 40 / 10 final steps: levin5 25.58 /
-                // 0.797 / 0.504 PSNR-mu / SSIM-mu / log2 against balanced's 26.19 / 0.829 /
-                // 0.465, Desk- and StillLife-levin5 rejected by the guard and
-                // Grace_Cathedral-levin5's wrong kernels accepted; camera3 the same), and so
-                // did 40 / 10 final steps alone (Desk-levin5 rejected, levin5 26.03). These
-                // settings score 26.21 / 0.831 / 0.462 and camera3 25.56 / 0.801 / 0.497
-                // (balanced 25.59 / 0.801 / 0.496): within noise of balanced, at about its
-                // cost; kept as the preset that spends more where it did not measure worse
-                s.deblur.final_iterations = 24;
-                s.response.samples = 2000;
-            }
+            Preset::Fast => sharphdr::Preset::Fast,
+            Preset::Balanced => sharphdr::Preset::Balanced,
+            Preset::Best => sharphdr::Preset::Best,
         }
-        s
+    }
+}
+
+impl Settings {
+    /// The parameters of a preset: the library's [`sharphdr::Preset::params`] (every stage
+    /// on; `--no-align` and `--no-deblur` turn stages off).
+    pub fn preset(p: Preset) -> Settings {
+        let lib = sharphdr::Preset::from(p).params();
+        Settings {
+            stages: Stages {
+                align: !lib.no_align,
+                deblur: lib.deblur.is_some(),
+            },
+            align: lib.align,
+            response: lib.response,
+            deblur: lib.deblur.unwrap_or_default(),
+        }
     }
 
     /// Reads a parameter file on top of `self`. Errors (usage, exit 2): unreadable file, bad

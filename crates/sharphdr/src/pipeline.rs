@@ -13,8 +13,9 @@ use std::time::Instant;
 mod overlap;
 pub use overlap::{load_and_align, AlignRequest, Loaded};
 
-/// Parameters of [`reconstruct`].
-#[derive(Clone, Debug, Default)]
+/// Parameters of [`reconstruct`]. The default is [`crate::Preset::Balanced`], what the
+/// command line does by default (deblurring on).
+#[derive(Clone, Debug)]
 pub struct Params {
     /// Index (into the sorted bracket, short to long) of the reference frame; default the
     /// middle exposure.
@@ -28,7 +29,8 @@ pub struct Params {
     pub response: ResponseParams,
     /// Use this response instead of recovering one.
     pub response_in: Option<ResponseCurve>,
-    /// Run the joint deblurring after the merge (`None`: the classic result).
+    /// Run the joint deblurring after the merge (`None`: the classic result; the default:
+    /// [`DeblurParams::default`]).
     pub deblur: Option<DeblurParams>,
     /// Given kernels, one per frame in sorted order (short to long), for a non-blind
     /// deconvolution: with `deblur` set, its kernel estimation is skipped and its final
@@ -743,6 +745,7 @@ mod tests {
             no_align: true,
             response_in: Some(ResponseCurve::linear(3)),
             max_memory: Some(1 << 20),
+            deblur: None,
             ..Params::default()
         };
         let mut events = 0;
