@@ -5,6 +5,7 @@
 mod batch;
 pub mod extras;
 pub mod font;
+pub mod hint;
 pub mod html;
 mod merge;
 pub mod metadata;
@@ -59,6 +60,7 @@ impl From<anyhow::Error> for Failure {
             Some(e) if e.is_usage() => 2,
             _ => 1,
         };
+        let error = hint::add(error);
         Failure { code, error }
     }
 }

@@ -536,6 +536,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     }
     let mut rec =
         sharphdr::pipeline::reconstruct_with(bracket, &params, &mut rep.callback(), &cancel)?;
+    rec.warnings = rec.warnings.into_iter().map(crate::hint::warning).collect();
     if let Some(t) = rec.timings.iter_mut().find(|t| t.0 == "align") {
         t.1 += early_align_ms;
     }

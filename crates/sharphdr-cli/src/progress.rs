@@ -85,7 +85,7 @@ impl Reporter {
             Event::Start { stage, total } => self.start(stage.name(), total),
             Event::Advance { stage, done } => self.advance(stage.name(), done),
             Event::Finish { stage, ms } => self.finish(stage.name(), ms),
-            Event::Warning(w) => self.warn(w),
+            Event::Warning(w) => self.warn(crate::hint::warning(w)),
         }
     }
 

@@ -63,7 +63,51 @@ impl Error {
     pub fn is_usage(&self) -> bool {
         matches!(self, Error::InvalidParameter(_))
     }
+
+    /// What the caller can change to get past this error, if anything: the messages
+    /// describe the data, a front end adds its own way to change it (the command line
+    /// names its flag).
+    pub fn remedy(&self) -> Option<Remedy> {
+        match self {
+            Error::Input { msg, .. } if msg.contains(NO_TIME) || msg.contains(BAD_TIME) => {
+                Some(Remedy::GiveTimes)
+            }
+            Error::Input { msg, .. } if msg.contains(OVER_PIXEL_LIMIT) => {
+                Some(Remedy::RaisePixelLimit)
+            }
+            Error::Bracket(msg) if msg.contains(OVER_MEMORY_BUDGET) => {
+                Some(Remedy::RaiseMemoryBudget {
+                    or_no_deblur: msg.contains(WITHOUT_DEBLURRING),
+                })
+            }
+            _ => None,
+        }
+    }
 }
+
+/// A setting the caller can change to get past an error ([`Error::remedy`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Remedy {
+    /// Give the exposure times: a file has none usable in its metadata.
+    GiveTimes,
+    /// Raise the decoder's pixel limit ([`crate::io::Limits::max_pixels`]).
+    RaisePixelLimit,
+    /// Raise the memory budget ([`crate::Params::max_memory`]); `or_no_deblur`: merging
+    /// without deblurring would fit a smaller one.
+    RaiseMemoryBudget { or_no_deblur: bool },
+}
+
+// The phrases of the messages [`Error::remedy`] recognises, written by the stages.
+/// A file's metadata has no exposure time.
+pub(crate) const NO_TIME: &str = "no exposure time in EXIF";
+/// A file's metadata has an exposure time that cannot be used.
+pub(crate) const BAD_TIME: &str = "no usable exposure time";
+/// A frame is larger than [`crate::io::Limits::max_pixels`].
+pub(crate) const OVER_PIXEL_LIMIT: &str = "pixels, above the limit of";
+/// A bracket needs more memory than the budget.
+pub(crate) const OVER_MEMORY_BUDGET: &str = "above the memory budget of";
+/// ... and the classic merge would need less.
+pub(crate) const WITHOUT_DEBLURRING: &str = "merging without deblurring needs less";
 
 /// `Result` with [`Error`].
 pub type Result<T> = std::result::Result<T, Error>;

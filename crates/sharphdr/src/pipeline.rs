@@ -144,7 +144,7 @@ pub fn reconstruct_with(
             if memory_need(&shape, false, 1) <= budget {
                 warnings.push(format!(
                     "deblurring skipped: it needs about {} MiB, above the memory budget of {}; \
-                     merged without it (raise --max-memory to deblur)",
+                     merged without it",
                     need.div_ceil(1 << 20),
                     format_bytes(budget)
                 ));
@@ -573,8 +573,8 @@ pub fn format_bytes(b: u64) -> String {
 }
 
 /// Refuses a bracket of `shape` whose estimated peak ([`memory_need`] with one frame aligned
-/// at a time) exceeds `budget` bytes, with an [`Error::Bracket`] that gives both and how to
-/// raise the budget.
+/// at a time) exceeds `budget` bytes, with an [`Error::Bracket`] that gives both (its
+/// [`Error::remedy`]: raise the budget).
 pub fn check_budget(shape: &Shape, deblur: bool, budget: u64) -> Result<()> {
     let need = memory_need(shape, deblur, 1);
     if need <= budget {
@@ -582,7 +582,7 @@ pub fn check_budget(shape: &Shape, deblur: bool, budget: u64) -> Result<()> {
     }
     Err(Error::Bracket(format!(
         "{} frames of {}x{} ({} channel(s), {}-bit) need about {} MiB, above the memory \
-         budget of {}; raise it with --max-memory{}",
+         budget of {}{}",
         shape.frames,
         shape.width,
         shape.height,
@@ -591,7 +591,7 @@ pub fn check_budget(shape: &Shape, deblur: bool, budget: u64) -> Result<()> {
         need.div_ceil(1 << 20),
         format_bytes(budget),
         if deblur {
-            " or merge without deblurring (its full-frame solves need most of it)"
+            "; merging without deblurring needs less (its full-frame solves need most of it)"
         } else {
             ""
         }

@@ -272,7 +272,7 @@ fn header_of(path: &Path, dec: &impl ImageDecoder, limits: &Limits, fmt: Format)
             path,
             format!(
                 "image is {w}x{h} = {} pixels, above the limit of {} pixels (a safeguard \
-                 against decompression bombs; raise it with --max-pixels)",
+                 against decompression bombs)",
                 w.saturating_mul(h),
                 limits.max_pixels
             ),
@@ -425,7 +425,10 @@ fn frame_meta(path: &Path, bytes: &[u8], time: Option<Seconds>) -> Result<FrameM
         (None, Ok(Some(ExifRecord { info, time }))) => match time {
             ExifTime::Valid(t, src) => (t, src, Some(info)),
             ExifTime::Invalid(why) => {
-                return Err(Error::input(path, format!("{why}; pass --times")))
+                return Err(Error::input(
+                    path,
+                    format!("{why}: {}", crate::error::BAD_TIME),
+                ))
             }
             ExifTime::Missing => return Err(no_time(path, "")),
         },
@@ -454,10 +457,7 @@ pub(crate) fn read_frame_meta(path: &Path, time: Option<Seconds>) -> Result<(Vec
 fn no_time(path: &Path, extra: &str) -> Error {
     Error::input(
         path,
-        format!(
-            "no exposure time in EXIF of {}; pass --times{extra}",
-            file_name(path)
-        ),
+        format!("{} of {}{extra}", crate::error::NO_TIME, file_name(path)),
     )
 }
 
@@ -481,7 +481,7 @@ pub fn load_bracket_with(
     if let Some(t) = times {
         if t.len() != paths.len() {
             return Err(Error::InvalidParameter(format!(
-                "--times has {} value(s) but {} image(s) were given; expected one time per image",
+                "{} exposure time(s) given for {} image(s); expected one time per image",
                 t.len(),
                 paths.len()
             )));
@@ -643,20 +643,20 @@ mod tests {
     }
 
     /// A header declaring 60000 x 60000 pixels (10.8 GB of RGB) is refused from the header,
-    /// by both the decoder and the probe, with the limit and how to raise it; a smaller
+    /// by both the decoder and the probe, with the limit (a remedy to raise it); a smaller
     /// limit refuses a plausible size too.
     #[test]
     fn decompression_bomb_refused_from_the_header() {
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("bomb.png");
         std::fs::write(&p, bomb_png(60_000, 60_000)).unwrap();
-        let m = decode_compact(&p, &std::fs::read(&p).unwrap(), &Limits::default())
-            .unwrap_err()
-            .to_string();
+        let e = decode_compact(&p, &std::fs::read(&p).unwrap(), &Limits::default()).unwrap_err();
+        let m = e.to_string();
         assert!(
             m.contains("bomb.png")
                 && m.contains("60000x60000 = 3600000000 pixels, above the limit of 200000000")
-                && m.contains("--max-pixels"),
+                && m.contains("decompression bombs")
+                && e.remedy() == Some(crate::error::Remedy::RaisePixelLimit),
             "{m}"
         );
         let m = probe(&p, &Limits::default()).unwrap_err().to_string();
@@ -676,7 +676,7 @@ mod tests {
     }
 
     /// A bracket over the memory budget is refused before decoding, naming the estimate, the
-    /// budget and the flag; within it, it loads, and the frames keep the decoder's 8-bit
+    /// budget (a remedy to raise it); within it, it loads, and the frames keep the decoder's 8-bit
     /// samples (3 bytes per pixel).
     #[test]
     fn bracket_over_the_memory_budget_is_refused_before_decoding() {
@@ -692,14 +692,17 @@ mod tests {
             .collect();
         let t = [Seconds(0.25), Seconds(1.0), Seconds(4.0)];
         let lim = Limits::default();
-        let m = load_bracket_within(&paths, Some(&t), &lim, Some(1 << 20), false)
-            .unwrap_err()
-            .to_string();
+        let e = load_bracket_within(&paths, Some(&t), &lim, Some(1 << 20), false).unwrap_err();
+        let m = e.to_string();
         assert!(
-            m.contains("3 frames of 64x48")
-                && m.contains("above the memory budget of 1 MiB")
-                && m.contains("--max-memory"),
+            m.contains("3 frames of 64x48") && m.contains("above the memory budget of 1 MiB"),
             "{m}"
+        );
+        assert_eq!(
+            e.remedy(),
+            Some(crate::error::Remedy::RaiseMemoryBudget {
+                or_no_deblur: false
+            })
         );
         let b = load_bracket_within(&paths, Some(&t), &lim, Some(4 << 30), false).unwrap();
         assert_eq!(b.len(), 3);

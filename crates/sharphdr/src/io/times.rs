@@ -12,7 +12,9 @@ use crate::error::{Error, Result};
 pub fn parse_times(s: &str) -> Result<Vec<Seconds>> {
     if s.trim().is_empty() {
         return Err(Error::InvalidParameter(
-            "--times is empty; expected comma-separated seconds such as 1/30,1/8,0.5".into(),
+            "the list of exposure times is empty; expected comma-separated seconds such as \
+             1/30,1/8,0.5"
+                .into(),
         ));
     }
     s.split(',')
@@ -23,7 +25,7 @@ pub fn parse_times(s: &str) -> Result<Vec<Seconds>> {
 
 fn bad(i: usize, item: &str, why: &str) -> Error {
     Error::InvalidParameter(format!(
-        "--times item {} ({:?}): {why}; expected a positive number of seconds such as 1/30, 0.5 or 2",
+        "item {} ({:?}): {why}; expected a positive number of seconds such as 1/30, 0.5 or 2",
         i + 1,
         item.trim()
     ))
@@ -95,7 +97,7 @@ mod tests {
             ("1/inf", "item 1", "not a finite number"),
             ("1/", "item 1", "missing number"),
             ("1,2,", "item 3", "empty item"),
-            ("", "empty", "--times"),
+            ("", "empty", "exposure times"),
         ] {
             let e = parse_times(s).unwrap_err();
             assert!(matches!(e, Error::InvalidParameter(_)), "{s}");
