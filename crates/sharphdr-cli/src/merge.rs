@@ -86,8 +86,8 @@ pub struct Args {
     /// TOML parameter file loaded on top of --preset (see --help for every key).
     #[arg(long, value_name = "FILE.toml", long_help = crate::params::help_text())]
     pub params: Option<PathBuf>,
-    /// Write the estimated kernels here: `kernel-<i>.png` (scaled to the maximum, enlarged) and
-    /// kernels.json (raw values, size, centroid).
+    /// Write the estimated kernels into this folder (created if missing): `kernel-<i>.png`
+    /// (scaled to the maximum, enlarged) and kernels.json (raw values, size, centroid).
     #[arg(long)]
     pub kernels: Option<PathBuf>,
     /// Non-blind deconvolution: use these kernels instead of estimating them (a kernels.json
@@ -417,13 +417,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
         .map_err(|e| usage(format!("deblur parameters: {e}")))?;
     let settings = settings;
     let kernel_size = settings.deblur.kernel_size;
-    if let Some(d) = &a.kernels {
-        if !d.is_dir() {
-            return Err(usage(format!(
-                "--kernels {}: the folder does not exist",
-                d.display()
-            )));
-        }
+    if let Some(d) = a.kernels.as_ref().filter(|d| d.exists() && !d.is_dir()) {
+        return Err(usage(format!("--kernels {}: not a folder", d.display())));
     }
     let deblur = settings.stages.deblur.then(|| settings.deblur.clone());
 
@@ -634,6 +629,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
         if !rec.kernels.is_empty() {
             let exposures: Vec<f64> = times_s.clone();
             crate::signal::check()?;
+            std::fs::create_dir_all(d).map_err(|e| Failure::from(sharphdr::Error::io(d, e)))?;
             sharphdr::deblur::write_kernels(d, &rec.kernels, &exposures)?;
             crate::signal::wrote(d);
         }
