@@ -1,6 +1,7 @@
 //! EXIF for the display images: a small little-endian TIFF/EXIF block (camera, lens, capture
 //! time, description, software, optionally exposure) written into a JPEG `APP1` segment or a
 //! PNG `eXIf` chunk after encoding.
+use sharphdr::io::crc32;
 use std::path::Path;
 
 /// What goes into the EXIF block; every field optional.
@@ -297,21 +298,6 @@ pub fn embed_jpeg(jpeg: &[u8], tiff: &[u8]) -> Result<Vec<u8>, String> {
     Ok(out)
 }
 
-fn crc32(bytes: &[u8]) -> u32 {
-    let mut c = 0xFFFF_FFFFu32;
-    for &b in bytes {
-        c ^= b as u32;
-        for _ in 0..8 {
-            c = if c & 1 != 0 {
-                0xEDB8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
-        }
-    }
-    !c
-}
-
 /// Inserts an `eXIf` chunk into a PNG right after IHDR (any existing eXIf is removed).
 pub fn embed_png(png: &[u8], tiff: &[u8]) -> Result<Vec<u8>, String> {
     const SIG: &[u8] = b"\x89PNG\r\n\x1a\n";
@@ -399,11 +385,5 @@ mod tests {
             describe(&[1.0 / 32.0, 1.0 / 512.0, 1.0 / 128.0]),
             "sharphdr merge of 3 frames, 1/512 s - 1/32 s"
         );
-    }
-
-    #[test]
-    fn crc_matches_the_png_reference_value() {
-        // CRC-32 of "IEND" (every PNG ends with it: AE 42 60 82)
-        assert_eq!(crc32(b"IEND"), 0xAE42_6082);
     }
 }

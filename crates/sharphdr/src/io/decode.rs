@@ -606,21 +606,6 @@ mod tests {
         assert!(!jpeg_is_complete(&good[..10]));
     }
 
-    fn crc32(bytes: &[u8]) -> u32 {
-        let mut c = !0u32;
-        for &b in bytes {
-            c ^= b as u32;
-            for _ in 0..8 {
-                c = if c & 1 != 0 {
-                    0xEDB8_8320 ^ (c >> 1)
-                } else {
-                    c >> 1
-                };
-            }
-        }
-        !c
-    }
-
     /// A 100-byte PNG whose header declares `w` x `h` RGB pixels (a decompression bomb: the
     /// data is one empty deflate block).
     fn bomb_png(w: u32, h: u32) -> Vec<u8> {
@@ -630,7 +615,7 @@ mod tests {
             let mut body = kind.to_vec();
             body.extend_from_slice(data);
             v.extend_from_slice(&body);
-            v.extend_from_slice(&crc32(&body).to_be_bytes());
+            v.extend_from_slice(&crate::io::crc32(&body).to_be_bytes());
         };
         let mut ihdr = Vec::new();
         ihdr.extend_from_slice(&w.to_be_bytes());

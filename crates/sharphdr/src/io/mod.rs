@@ -1,12 +1,14 @@
 //! Reading and writing: frames with EXIF, HDR results (OpenEXR, Radiance, PFM), 8-bit
 //! previews, exposure-time lists. Every writer is atomic (temporary file + rename).
 
+pub mod crc;
 pub mod decode;
 pub mod exif;
 pub mod read;
 pub mod times;
 pub mod write;
 
+pub use crc::crc32;
 pub use decode::{
     decode_codes, load_bracket, load_bracket_with, load_frame, load_frame_with, Limits, MAX_PIXELS,
     MIN_SIDE,
