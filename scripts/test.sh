@@ -3,12 +3,14 @@
 # Usage: bash scripts/test.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
-# Python is only used for cross-checks against the independent scorer in ../shared/eval
-# (tests skip with a message where it is missing).
+# Tests that need ../shared, the dev evaluation brackets or Python's cross-check packages skip
+# with a message where they are missing; with SHARPHDR_REQUIRE_DATA=1 (as .ci/run sets it)
+# they fail instead.
+# Python is only used for cross-checks against the independent scorer in ../shared/eval.
 if command -v python3 >/dev/null; then
   python3 -c "import numpy, scipy, cv2, skimage, OpenEXR, piexif" 2>/dev/null ||
     python3 -m pip install --quiet numpy scipy opencv-python-headless openexr scikit-image piexif ||
-    echo "warning: could not install the Python cross-check packages; those tests will skip" >&2
+    echo "warning: could not install the Python cross-check packages; those tests will skip (fail under SHARPHDR_REQUIRE_DATA)" >&2
 fi
 # The synthetic evaluation brackets (real HDR images, curves and kernels from ../shared/data),
 # used by the end-to-end tests; built once, reused.

@@ -1,9 +1,8 @@
 //! The command line: exit codes, first lines of error messages, outputs written, nothing half
 //! written on failure. The bad-input table is in `bad_input.rs`: one row per case.
 
-mod common;
-use common::bin;
-use common::write_bracket;
+use crate::common::bin;
+use crate::common::write_bracket;
 
 use std::path::Path;
 use std::process::Output;
@@ -68,6 +67,51 @@ fn merge_writes_every_output() {
             assert!(!n.contains(".tmp"), "left behind: {n}");
         }
     }
+}
+
+/// `--kernels DIR` creates DIR (and its missing parents) as `--plots` does, and writes the
+/// kernels there; a DIR that is a file is a usage error before any work.
+#[test]
+fn kernels_folder_is_created_when_missing() {
+    let d = tempfile::tempdir().unwrap();
+    let f = write_bracket(d.path(), &[0.25, 1.0, 4.0], 96, 64);
+    let out = d.path().join("out.exr");
+    let kdir = d.path().join("new/kernels");
+    let merge = |kernels: &Path| {
+        run(&[
+            "merge",
+            s(&f[0]),
+            s(&f[1]),
+            s(&f[2]),
+            "--times",
+            "1/4,1,4",
+            "-o",
+            s(&out),
+            "--kernel-size",
+            "5",
+            "--kernels",
+            s(kernels),
+            "--quiet",
+        ])
+    };
+    let o = merge(&kdir);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(kdir.join("kernels.json")).unwrap()).unwrap();
+    assert_eq!(json["kernels"].as_array().unwrap().len(), 3);
+    assert!(kdir.join("kernel-0.png").is_file());
+
+    let file = d.path().join("a-file");
+    std::fs::write(&file, "x").unwrap();
+    std::fs::remove_file(&out).unwrap();
+    let o = merge(&file);
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--kernels") && err.contains("not a folder"),
+        "{err}"
+    );
+    assert!(!out.exists(), "no output after a usage error");
 }
 
 #[test]

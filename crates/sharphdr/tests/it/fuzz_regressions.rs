@@ -36,11 +36,11 @@ fn fuzz_exr_huge_data_window() {
     for (name, bytes) in [
         (
             "exr_huge_data_window_2tb.exr",
-            &include_bytes!("../../../fuzz/regressions/exr_huge_data_window_2tb.exr")[..],
+            &include_bytes!("../../../../fuzz/regressions/exr_huge_data_window_2tb.exr")[..],
         ),
         (
             "exr_huge_data_window_16gb.exr",
-            &include_bytes!("../../../fuzz/regressions/exr_huge_data_window_16gb.exr")[..],
+            &include_bytes!("../../../../fuzz/regressions/exr_huge_data_window_16gb.exr")[..],
         ),
     ] {
         for m in radiance_errors(name, bytes) {

@@ -1,9 +1,8 @@
 //! Presets, `--params FILE.toml`, the effective parameters written beside the output, and the
 //! parameter documentation in `--help`.
 
-mod common;
-use common::bin;
-use common::write_bracket;
+use crate::common::bin;
+use crate::common::write_bracket;
 use std::path::{Path, PathBuf};
 use std::process::Output;
 

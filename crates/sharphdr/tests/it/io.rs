@@ -5,11 +5,11 @@ use sharphdr::io::{self, Limits, WriteOptions};
 use sharphdr::{Error, Image, Plane, Seconds, TimeSource};
 use std::path::{Path, PathBuf};
 
-const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data/brackets");
-
+/// A file or folder of `../shared/data/brackets`; `None` (skipped, or failed under
+/// `SHARPHDR_REQUIRE_DATA`) where it is missing.
+#[track_caller]
 fn data(rel: &str) -> Option<PathBuf> {
-    let p = Path::new(DATA).join(rel);
-    p.exists().then_some(p)
+    crate::common::need(crate::common::shared_data().join("brackets").join(rel))
 }
 
 fn err_text<T: std::fmt::Debug>(r: sharphdr::Result<T>) -> String {
@@ -125,7 +125,7 @@ fn jpeg_with_exif(entries: &[(u16, u16, u32, Vec<u8>)]) -> Vec<u8> {
 #[test]
 fn frobisher_jpegs_have_exif_exposure_aperture_iso() {
     let Some(dir) = data("frobisher_001") else {
-        return; // shared data absent (fresh machine): nothing to check
+        return;
     };
     // given out of order: sorting must put them short to long, index keeps the input order
     let paths: Vec<PathBuf> = ["IMG_2602.jpg", "IMG_2600.jpg", "IMG_2601.jpg"]
@@ -173,9 +173,10 @@ fn memorial_pngs_have_no_exif_time() {
     assert!(matches!(e, Error::Input { .. }));
     let m = e.to_string();
     assert!(
-        m.contains("no exposure time in EXIF of memorial0061.png; pass --times"),
+        m.contains("no exposure time in EXIF of memorial0061.png"),
         "{m}"
     );
+    assert_eq!(e.remedy(), Some(sharphdr::error::Remedy::GiveTimes));
     let f = io::load_frame(&p, Some(Seconds(0.03125))).unwrap();
     assert_eq!(f.time_source, TimeSource::Given);
     assert_eq!(f.codes.n_channels(), 3);
@@ -298,7 +299,9 @@ fn exif_exposure_time_shutter_speed_and_bad_values() {
         assert!(matches!(e, Error::Input { .. }), "{name}");
         let m = e.to_string();
         assert!(
-            m.contains(name) && m.contains(why) && m.contains("pass --times"),
+            m.contains(name)
+                && m.contains(why)
+                && e.remedy() == Some(sharphdr::error::Remedy::GiveTimes),
             "{name}: {m}"
         );
         // --times overrides the bad EXIF value
@@ -308,11 +311,10 @@ fn exif_exposure_time_shutter_speed_and_bad_values() {
 
     // no exposure tags at all (only ISO)
     let p = write("none.jpg", &[iso(100)]);
-    let m = err_text(io::load_frame(&p, None));
-    assert!(
-        m.contains("no exposure time in EXIF of none.jpg; pass --times"),
-        "{m}"
-    );
+    let e = io::load_frame(&p, None).unwrap_err();
+    assert_eq!(e.remedy(), Some(sharphdr::error::Remedy::GiveTimes));
+    let m = e.to_string();
+    assert!(m.contains("no exposure time in EXIF of none.jpg"), "{m}");
 }
 
 #[test]
@@ -353,9 +355,8 @@ fn every_input_error_names_the_file() {
     let t = Some(Seconds(1.0));
 
     // truncated JPEG: the first half of a real one (or of a generated one)
-    let full = data("frobisher_001/IMG_2600.jpg")
-        .map(|p| std::fs::read(p).unwrap())
-        .unwrap_or_else(|| jpeg_bytes(256, 256));
+    let real = crate::common::shared_data().join("brackets/frobisher_001/IMG_2600.jpg");
+    let full = std::fs::read(real).unwrap_or_else(|_| jpeg_bytes(256, 256));
     let p = d.join("trunc.jpg");
     std::fs::write(&p, &full[..full.len() / 2]).unwrap();
     let e = io::load_frame(&p, t).unwrap_err();
@@ -844,107 +845,4 @@ fn read_only_folder_gives_io_error_naming_the_path() {
     assert!(e.to_string().contains("ro/out.exr"), "{e}");
     assert!(entries(&ro).is_empty());
     std::fs::set_permissions(&ro, std::fs::Permissions::from_mode(0o755)).unwrap();
-}
-
-/// Timing of the timed path on the 2000x1500 five-frame case (not a pass/fail test; run with
-/// `cargo test -p sharphdr --test io -- --ignored --nocapture timing`).
-#[test]
-#[ignore]
-fn timing_big_decode_and_exr_write() {
-    use std::time::Instant;
-    let dir = Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../../evalout/big/stilllife-2000x1500-shake5"
-    ));
-    let paths: Vec<PathBuf> = (0..5).map(|i| dir.join(format!("frame{i}.jpg"))).collect();
-    if !paths[0].exists() {
-        return;
-    }
-    let times: Vec<Seconds> = (0..5).map(|i| Seconds(2f64.powi(i))).collect();
-    let mut best = f64::MAX;
-    let mut bracket = None;
-    for _ in 0..3 {
-        let t = Instant::now();
-        bracket = Some(io::load_bracket(&paths, Some(&times)).unwrap());
-        best = best.min(t.elapsed().as_secs_f64());
-    }
-    let b = bracket.unwrap();
-    eprintln!(
-        "load_bracket 5 x {}x{}: {:.1} ms (best of 3, {} threads)",
-        b.width(),
-        b.height(),
-        best * 1e3,
-        rayon::current_num_threads()
-    );
-    let t = Instant::now();
-    let _ = io::load_frame(&paths[0], Some(Seconds(1.0))).unwrap();
-    eprintln!("load_frame 1: {:.1} ms", t.elapsed().as_secs_f64() * 1e3);
-
-    // the case's ground-truth radiance (a real HDR image of that size)
-    let img = io::read_radiance(&dir.join("gt.exr")).unwrap();
-    assert_eq!((img.width(), img.height()), (b.width(), b.height()));
-    let out = tempfile::tempdir().unwrap();
-    use exr::compression::Compression as C;
-    for (name, c) in [
-        ("none", C::Uncompressed),
-        ("rle", C::RLE),
-        ("zips", C::ZIP1),
-        ("zip", C::ZIP16),
-        ("piz", C::PIZ),
-        ("pxr24", C::PXR24),
-    ] {
-        for float32 in [false, true] {
-            let p = out.path().join(format!("{name}-{float32}.exr"));
-            let opts = WriteOptions {
-                float32,
-                ..Default::default()
-            };
-            let mut best = f64::MAX;
-            for _ in 0..2 {
-                let t = Instant::now();
-                io::write::write_exr_with(&p, &img, &opts, c).unwrap();
-                best = best.min(t.elapsed().as_secs_f64());
-            }
-            let size = std::fs::metadata(&p).unwrap().len();
-            eprintln!(
-                "exr {name:6} {}: {:7.1} ms, {:6.2} MB",
-                if float32 { "f32 " } else { "half" },
-                best * 1e3,
-                size as f64 / 1e6
-            );
-        }
-    }
-    for name in ["x.exr", "x.hdr", "x.pfm"] {
-        let p = out.path().join(name);
-        let t = Instant::now();
-        io::write_radiance(&p, &img, &WriteOptions::default()).unwrap();
-        let w = t.elapsed().as_secs_f64();
-        let t = Instant::now();
-        let _ = io::read_radiance(&p).unwrap();
-        eprintln!(
-            "write_radiance {name}: {:.1} ms, read {:.1} ms",
-            w * 1e3,
-            t.elapsed().as_secs_f64() * 1e3
-        );
-    }
-}
-
-/// Writes sample files for a manual cross-check with Python (OpenEXR, OpenCV): run with
-/// `SHARPHDR_XCHECK_DIR=/tmp/x cargo test -p sharphdr --test io -- --ignored xcheck`.
-#[test]
-#[ignore]
-fn xcheck_write_samples() {
-    let Ok(d) = std::env::var("SHARPHDR_XCHECK_DIR") else {
-        return;
-    };
-    let d = PathBuf::from(d);
-    let img = hdr_image(40, 30);
-    let f32o = WriteOptions {
-        float32: true,
-        ..Default::default()
-    };
-    io::write_radiance(&d.join("half.exr"), &img, &WriteOptions::default()).unwrap();
-    io::write_radiance(&d.join("float.exr"), &img, &f32o).unwrap();
-    io::write_radiance(&d.join("a.hdr"), &img, &WriteOptions::default()).unwrap();
-    io::write_radiance(&d.join("a.pfm"), &img, &WriteOptions::default()).unwrap();
 }

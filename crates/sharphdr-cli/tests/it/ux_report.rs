@@ -1,9 +1,9 @@
 //! `sharphdr merge --plots DIR --truth FILE --html FILE --timings`: the files written, the page
-//! loaded in headless Chromium (every image decoded, a screenshot taken). Skips, saying why,
-//! while `merge` lacks the flags or where Chromium is not installed.
+//! loaded in headless Chromium (every image decoded, a screenshot taken). The browser half
+//! skips, saying why, where Chromium is not installed (a tool, not data:
+//! `SHARPHDR_REQUIRE_DATA` does not make it fail).
 
-mod common;
-use common::write_bracket;
+use crate::common::write_bracket;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -19,11 +19,6 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-fn merge_has_report_flags() -> bool {
-    let help = String::from_utf8_lossy(&run(&["merge", "--help"]).stdout).into_owned();
-    help.contains("--html") && help.contains("--plots")
-}
-
 fn find_chromium() -> Option<PathBuf> {
     let path = std::env::var_os("PATH")?;
     std::env::split_paths(&path)
@@ -33,10 +28,6 @@ fn find_chromium() -> Option<PathBuf> {
 
 #[test]
 fn merge_writes_plots_and_a_report_that_chromium_renders() {
-    if !merge_has_report_flags() {
-        eprintln!("SKIPPED: `sharphdr merge` has no --html/--plots yet (extras not wired)");
-        return;
-    }
     let d = tempfile::tempdir().unwrap();
     let f = write_bracket(d.path(), &[0.25, 1.0, 4.0], 160, 120);
     let truth = d.path().join("truth.json");

@@ -3,8 +3,7 @@
 //! preview, the response CSV, the parameter file and the JSON report (less its timings), for
 //! the classic merge and for the joint deblurring (`--method default`).
 
-mod common;
-use common::{bin, write_bracket};
+use crate::common::{bin, write_bracket};
 
 use std::path::Path;
 

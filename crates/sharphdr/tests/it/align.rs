@@ -1,5 +1,6 @@
 //! Alignment: properties on a procedurally rendered scene, the evaluation brackets end to end
-//! (skipped when they are not built), and the warp's exactness.
+//! (skipped, or failed under `SHARPHDR_REQUIRE_DATA`, when they are not built), and the
+//! warp's exactness.
 //!
 //! The scene is rendered analytically at the transformed coordinates, so these tests do not
 //! merely invert the library's own warp.
@@ -202,12 +203,6 @@ fn shaken_bracket_of_procedural_scene() {
     }
 }
 
-fn dev_dir() -> std::path::PathBuf {
-    std::env::var_os("SHARPHDR_EVAL_DEV")
-        .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| std::path::PathBuf::from("/work/evalout/dev"))
-}
-
 /// Centroid of a kernel relative to its centre, (x, y) pixels.
 fn centroid(k: &serde_json::Value) -> (f64, f64) {
     let rows = k.as_array().unwrap();
@@ -248,8 +243,8 @@ fn green(path: &std::path::Path) -> Plane<f32> {
 }
 
 /// The evaluation brackets (camera3: rotated auto-brackets; levin5: Levin's shake kernels):
-/// every frame against the reference. Skipped when `/work/evalout/dev` is not built
-/// (`python3 ../shared/eval/bench.py build dev /work/evalout/dev`).
+/// every frame against the reference. Needs the dev evaluation brackets
+/// ([`crate::common::eval_dev`]).
 ///
 /// Two truths are printed: the forward model's (dx, dy, theta) and the centroid-consistent one
 /// `d + mu_i - A mu_ref` (mu the kernel centroids): the evaluation's Levin kernels are not
@@ -258,14 +253,9 @@ fn green(path: &std::path::Path) -> Plane<f32> {
 #[test]
 fn evaluation_brackets() {
     use rayon::prelude::*;
-    let dir = dev_dir();
-    if !dir.is_dir() {
-        eprintln!(
-            "SKIPPED: {} missing (build it with bench.py build dev)",
-            dir.display()
-        );
+    let Some(dir) = crate::common::eval_dev() else {
         return;
-    }
+    };
     let mut cases: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
         .filter_map(|e| e.ok().map(|e| e.path()))
@@ -350,8 +340,8 @@ fn evaluation_brackets() {
 const GROSS_PX: f64 = 10.0;
 const GROSS_DEG: f64 = 1.5;
 
-/// `DeblurParams::refine_motion` on an evaluation bracket (memorial-camera3, skipped when it
-/// is not built): the longest frame's rotation, 0.16 degree off the truth as the classic
+/// `DeblurParams::refine_motion` on an evaluation bracket (memorial-camera3, needed: see
+/// [`crate::common::eval_case`]): the longest frame's rotation, 0.16 degree off the truth as the classic
 /// alignment estimates it (its blur, 17 px, differs from the reference's), comes within
 /// 0.05 degree (0.014 measured) once re-fitted against the deblurring's kernels, and its
 /// shift closer to the centroid-consistent truth (1.8 -> 0.5 px measured).
@@ -360,14 +350,9 @@ fn refined_motion_on_an_evaluation_bracket() {
     use sharphdr::deblur::DeblurParams;
     use sharphdr::io;
     use sharphdr::pipeline::{self, Params};
-    let case = dev_dir().join("memorial-camera3");
-    if !case.join("truth.json").is_file() {
-        eprintln!(
-            "SKIPPED: {} missing (build it with bench.py build dev)",
-            case.display()
-        );
+    let Some(case) = crate::common::eval_case("memorial-camera3") else {
         return;
-    }
+    };
     let truth: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(case.join("truth.json")).unwrap()).unwrap();
     let frames = truth["frames"].as_array().unwrap();
@@ -406,60 +391,6 @@ fn refined_motion_on_an_evaluation_bracket() {
     );
     assert!(d1 < d0, "refined shift error {d1} px (classic {d0})");
     assert!(refined.timings.iter().any(|(s, _)| *s == "motion"));
-}
-
-/// Alignment time of the five-frame 2000x1500 JPEG case (`bench.py build big`), the four
-/// estimates in parallel as the pipeline runs them. Run with `--ignored --nocapture`.
-#[test]
-#[ignore]
-fn big_case_timing() {
-    use rayon::prelude::*;
-    let case = std::path::PathBuf::from("/work/evalout/big/stilllife-2000x1500-shake5");
-    if !case.is_dir() {
-        eprintln!("SKIPPED: {} missing", case.display());
-        return;
-    }
-    let truth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(case.join("truth.json")).unwrap()).unwrap();
-    let frames = truth["frames"].as_array().unwrap();
-    let r = truth["reference"].as_u64().unwrap() as usize;
-    let planes: Vec<_> = frames
-        .iter()
-        .map(|f| green(&case.join(f["file"].as_str().unwrap())))
-        .collect();
-    let t0 = std::time::Instant::now();
-    let est: Vec<_> = (0..frames.len())
-        .into_par_iter()
-        .map(|i| {
-            if i == r {
-                Transform::default()
-            } else {
-                align::estimate(&planes[r], &planes[i], &AlignParams::default()).unwrap()
-            }
-        })
-        .collect();
-    let ms = t0.elapsed().as_secs_f64() * 1e3;
-    for (i, t) in est.iter().enumerate() {
-        let f = &frames[i];
-        eprintln!(
-            "frame {i}: estimate {:.2} {:.2} {:.3}  truth {:.2} {:.2} {:.3}",
-            t.dx,
-            t.dy,
-            t.theta_deg,
-            f["dx"].as_f64().unwrap(),
-            f["dy"].as_f64().unwrap(),
-            f["theta_deg"].as_f64().unwrap()
-        );
-    }
-    let img = Image::from_planes(vec![
-        planes[0].clone(),
-        planes[1].clone(),
-        planes[3].clone(),
-    ]);
-    let t1 = std::time::Instant::now();
-    let _ = align::warp(&img, &est[0]);
-    let wms = t1.elapsed().as_secs_f64() * 1e3;
-    eprintln!("big case: estimate of 4 frames {ms:.0} ms, warp of one RGB frame {wms:.0} ms");
 }
 
 fn test_image(w: usize, h: usize) -> Image {
@@ -722,6 +653,7 @@ fn load_and_align_is_load_then_reconstructs_alignment() {
                         plain,
                         &Params {
                             reference: sorted_ref,
+                            deblur: None,
                             ..Params::default()
                         },
                         &mut |_| {},

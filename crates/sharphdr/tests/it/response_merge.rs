@@ -3,81 +3,14 @@
 // several parallel per-channel arrays are indexed together
 #![allow(clippy::needless_range_loop)]
 
+use crate::response_data::*;
 use rand::{Rng, SeedableRng};
-use sharphdr::merge::{self, Weighting};
+use sharphdr::merge;
 use sharphdr::response::{self, debevec1997, ResponseCurve, ResponseParams};
 use sharphdr::{Image, Plane};
-use std::path::{Path, PathBuf};
-
-const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data");
-/// The synthetic evaluation brackets (`scripts/test.sh` builds them and sets the variable).
-fn eval_dev() -> String {
-    std::env::var("SHARPHDR_EVAL_DEV").unwrap_or_else(|_| "/work/evalout/dev".to_string())
-}
-
-fn all_valid(n: usize, w: usize, h: usize) -> Vec<Plane<u8>> {
-    (0..n).map(|_| Plane::filled(w, h, 1u8)).collect()
-}
 
 fn is_monotone(g: &[f64; 256]) -> bool {
     g.windows(2).all(|p| p[1] >= p[0])
-}
-
-/// Decodes an 8-bit or 16-bit PNG into code planes in [0, 255].
-fn load_png(path: &Path) -> Image {
-    let img = image::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let rgb = img.to_rgb16();
-    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
-    let mut planes: Vec<Plane<f32>> = (0..3).map(|_| Plane::new(w, h)).collect();
-    for (i, px) in rgb.pixels().enumerate() {
-        for c in 0..3 {
-            planes[c].data_mut()[i] = px.0[c] as f32 * (255.0 / 65535.0);
-        }
-    }
-    Image::from_planes(planes)
-}
-
-fn parse_time(s: &str) -> f64 {
-    let s = s.trim();
-    match s.split_once('/') {
-        Some((a, b)) => a.parse::<f64>().unwrap() / b.parse::<f64>().unwrap(),
-        None => s.parse().unwrap(),
-    }
-}
-
-/// `/work/shared/eval/score.py` `curve_error` for a natural-log curve `g`: RMSE in stops over
-/// codes 8..247 against the true inverse of `f` (sampled over linspace(0, 1, len)), after
-/// removing the mean difference (the unknown scale).
-fn curve_rmse_stops(g: &[f64; 256], f: &[f64]) -> f64 {
-    let n = f.len();
-    let mut fz = f.to_vec();
-    for i in 1..n {
-        fz[i] = fz[i].max(fz[i - 1]);
-    }
-    let xs: Vec<f64> = (0..n).map(|i| i as f64 / (n - 1) as f64).collect();
-    let interp = |v: f64| -> f64 {
-        // np.interp(v, fz, xs): first index with fz >= v
-        if v <= fz[0] {
-            return xs[0];
-        }
-        if v >= fz[n - 1] {
-            return xs[n - 1];
-        }
-        let k = fz.partition_point(|&a| a < v);
-        let (a0, a1) = (fz[k - 1], fz[k]);
-        if a1 == a0 {
-            return xs[k];
-        }
-        xs[k - 1] + (xs[k] - xs[k - 1]) * (v - a0) / (a1 - a0)
-    };
-    let d: Vec<f64> = (8..248)
-        .map(|z| {
-            let t = interp(z as f64 / 255.0).max(1e-9).log2();
-            g[z] / std::f64::consts::LN_2 - t
-        })
-        .collect();
-    let m = d.iter().sum::<f64>() / d.len() as f64;
-    (d.iter().map(|v| (v - m) * (v - m)).sum::<f64>() / d.len() as f64).sqrt()
 }
 
 // ---------------------------------------------------------------- oracles
@@ -180,9 +113,16 @@ fn two_frame_gamma_curve_is_recovered() {
 // ---------------------------------------------------------------- synthetic brackets
 
 /// DoRF curve `k` (0-based row of dorf_201_brightness.txt), resampled on linspace(0, 1, 1024).
+/// `None` (skipped, or failed under `SHARPHDR_REQUIRE_DATA`) where `../shared/data/crf` is
+/// missing.
 fn dorf(k: usize) -> Option<Vec<f64>> {
-    let b = std::fs::read_to_string(format!("{DATA}/crf/dorf_201_brightness.txt")).ok()?;
-    let x = std::fs::read_to_string(format!("{DATA}/crf/dorf_201_irradiance_axis.txt")).ok()?;
+    let crf = crate::common::shared_data().join("crf");
+    let b = crate::common::need(crf.join("dorf_201_brightness.txt"))?;
+    let x = crate::common::need(crf.join("dorf_201_irradiance_axis.txt"))?;
+    let (b, x) = (
+        std::fs::read_to_string(b).unwrap(),
+        std::fs::read_to_string(x).unwrap(),
+    );
     let xs: Vec<f64> = x.split_whitespace().map(|v| v.parse().unwrap()).collect();
     let row: Vec<f64> = b
         .lines()
@@ -258,7 +198,6 @@ fn synth_bracket(curve: &[f64], seed: u64, w: usize, h: usize) -> (Vec<Image>, V
 #[test]
 fn dorf_bracket_curve_and_radiance_are_recovered() {
     let Some(curve) = dorf(50) else {
-        eprintln!("skipping: {DATA}/crf not found");
         return;
     };
     let (w, h) = (320, 240);
@@ -301,7 +240,6 @@ fn dorf_bracket_curve_and_radiance_are_recovered() {
 #[test]
 fn scaling_all_exposures_scales_radiance_inversely_and_leaves_g() {
     let Some(curve) = dorf(120) else {
-        eprintln!("skipping: {DATA}/crf not found");
         return;
     };
     let (w, h) = (96, 64);
@@ -390,54 +328,6 @@ fn merge_is_deterministic_and_errors_are_reported() {
 
 // ---------------------------------------------------------------- real data
 
-struct Case {
-    name: String,
-    frames: Vec<Image>,
-    ts: Vec<f64>,
-    truth_curve: Vec<f64>,
-    dir: PathBuf,
-}
-
-fn static5_cases() -> Vec<Case> {
-    let Ok(rd) = std::fs::read_dir(eval_dev()) else {
-        return Vec::new();
-    };
-    let mut dirs: Vec<PathBuf> = rd
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.to_string_lossy().ends_with("-static5"))
-        .collect();
-    dirs.sort();
-    dirs.into_iter()
-        .map(|dir| {
-            let ts: Vec<f64> = std::fs::read_to_string(dir.join("times.txt"))
-                .unwrap()
-                .trim()
-                .split(',')
-                .map(parse_time)
-                .collect();
-            let frames = (0..ts.len())
-                .map(|i| load_png(&dir.join(format!("frame{i}.png"))))
-                .collect();
-            let truth: serde_json::Value =
-                serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap())
-                    .unwrap();
-            let truth_curve = truth["curve_samples"]
-                .as_array()
-                .unwrap()
-                .iter()
-                .map(|v| v.as_f64().unwrap())
-                .collect();
-            Case {
-                name: dir.file_name().unwrap().to_string_lossy().into_owned(),
-                frames,
-                ts,
-                truth_curve,
-                dir,
-            }
-        })
-        .collect()
-}
-
 /// OpenCV 4's `CalibrateDebevec` (defaults) on the same frames, green channel, the same RMSE
 /// (measured with /tmp/resp/ocv.py, cv2 4.x): Desk 0.1142, Grace_Cathedral 0.0317,
 /// MtTamWest 0.2876, StillLife 0.0416, memorial 0.0226 stops.
@@ -451,14 +341,11 @@ const OPENCV_RMSE: [(&str, f64); 5] = [
 
 #[test]
 fn static5_curves_beat_opencv_and_highlights_have_no_holes() {
-    let cases = static5_cases();
-    if cases.is_empty() {
-        eprintln!(
-            "skipping: {} not found (build it with ../shared/eval/bench.py build dev)",
-            eval_dev()
-        );
+    let Some(dir) = crate::common::eval_dev() else {
         return;
-    }
+    };
+    let cases = static5_cases(&dir);
+    assert!(!cases.is_empty(), "no *-static5 case in {}", dir.display());
     let (mut sum_ours, mut sum_ocv) = (0.0, 0.0);
     for case in &cases {
         let (w, h) = (case.frames[0].width(), case.frames[0].height());
@@ -506,75 +393,13 @@ fn static5_curves_beat_opencv_and_highlights_have_no_holes() {
     );
 }
 
-/// Not a check: prints curve RMSE and log radiance RMSE against gt.exr for parameter choices.
-/// `cargo test -p sharphdr --test response_merge -- --ignored --nocapture measure`
-#[test]
-#[ignore]
-fn measure_static5() {
-    let lambdas: Vec<f64> = std::env::var("LAMBDAS")
-        .unwrap_or("50".into())
-        .split(',')
-        .map(|v| v.parse().unwrap())
-        .collect();
-    for case in static5_cases() {
-        let (w, h) = (case.frames[0].width(), case.frames[0].height());
-        let valid = all_valid(case.frames.len(), w, h);
-        let gt = image::open(case.dir.join("gt.exr")).unwrap().to_rgb32f();
-        for &l in &lambdas {
-            for bal in [
-                response::ColourBalance::Anchor,
-                response::ColourBalance::LeastSquares,
-            ] {
-                let p = ResponseParams {
-                    smoothness: l,
-                    balance: bal,
-                    ..Default::default()
-                };
-                let t0 = std::time::Instant::now();
-                let rc = response::recover(&case.frames, &valid, &case.ts, 2, &p).unwrap();
-                let dt = t0.elapsed().as_secs_f64() * 1e3;
-                let e: Vec<f64> = (0..3)
-                    .map(|c| curve_rmse_stops(&rc.g[c], &case.truth_curve))
-                    .collect();
-                for wt in [Weighting::Noise, Weighting::HatTimesExposure] {
-                    let out = merge::merge_with(&case.frames, &valid, &case.ts, &rc, wt).unwrap();
-                    // log2 RMSE after a global scale (mean over all channels), and the
-                    // per-channel mean offsets (colour cast)
-                    let mut d = [Vec::new(), Vec::new(), Vec::new()];
-                    for (i, px) in gt.pixels().enumerate() {
-                        for c in 0..3 {
-                            let a = out.radiance.channels[c].data()[i] as f64;
-                            let b = px.0[c] as f64;
-                            if b > 1e-6 {
-                                d[c].push((a / b).log2());
-                            }
-                        }
-                    }
-                    let all: Vec<f64> = d.iter().flatten().cloned().collect();
-                    let m = all.iter().sum::<f64>() / all.len() as f64;
-                    let r = (all.iter().map(|v| (v - m).powi(2)).sum::<f64>() / all.len() as f64)
-                        .sqrt();
-                    let cm: Vec<f64> = d
-                        .iter()
-                        .map(|v| v.iter().sum::<f64>() / v.len() as f64 - m)
-                        .collect();
-                    eprintln!(
-                        "{:26} l={l:6} {bal:?} {wt:?}: curve rgb {:.4} {:.4} {:.4}  log2rmse {r:.4} cast {:+.3} {:+.3} {:+.3}  recover {dt:.1} ms",
-                        case.name, e[0], e[1], e[2], cm[0], cm[1], cm[2]
-                    );
-                }
-            }
-        }
-    }
-}
-
 #[test]
 fn memorial_bracket_gives_a_monotone_curve_and_a_positive_merge() {
-    let dir = PathBuf::from(format!("{DATA}/brackets/memorial"));
-    let Ok(text) = std::fs::read_to_string(dir.join("exposures.txt")) else {
-        eprintln!("skipping: {} not found", dir.display());
+    let dir = crate::common::shared_data().join("brackets/memorial");
+    let Some(list) = crate::common::need(dir.join("exposures.txt")) else {
         return;
     };
+    let text = std::fs::read_to_string(list).unwrap();
     let mut list: Vec<(f64, String)> = text
         .lines()
         .filter(|l| !l.trim_start().starts_with('#') && !l.trim().is_empty())
@@ -618,49 +443,5 @@ fn memorial_bracket_gives_a_monotone_curve_and_a_positive_merge() {
             .data()
             .iter()
             .all(|v| v.is_finite() && *v > 0.0));
-    }
-}
-
-/// Not a check: times recover and merge on the 2000x1500 five-frame JPEG case.
-/// `cargo test -p sharphdr --test response_merge -- --ignored --nocapture time_big`
-#[test]
-#[ignore]
-fn time_big() {
-    let dir = PathBuf::from("/work/evalout/big/stilllife-2000x1500-shake5");
-    let Ok(t) = std::fs::read_to_string(dir.join("times.txt")) else {
-        eprintln!("skipping: {} not found", dir.display());
-        return;
-    };
-    let ts: Vec<f64> = t.trim().split(',').map(parse_time).collect();
-    let frames: Vec<Image> = (0..ts.len())
-        .map(|i| load_png(&dir.join(format!("frame{i}.jpg"))))
-        .collect();
-    let (w, h) = (frames[0].width(), frames[0].height());
-    let valid = all_valid(5, w, h);
-    let truth: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap();
-    let f: Vec<f64> = truth["curve_samples"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_f64().unwrap())
-        .collect();
-    for _ in 0..2 {
-        let t0 = std::time::Instant::now();
-        let rc = response::recover(&frames, &valid, &ts, 2, &ResponseParams::default()).unwrap();
-        let t1 = std::time::Instant::now();
-        let out = merge::merge(&frames, &valid, &ts, &rc).unwrap();
-        let t2 = std::time::Instant::now();
-        eprintln!(
-            "{w}x{h}x5 RGB: recover {:.1} ms, merge {:.1} ms ({} threads), curve RMSE {:.4} stops",
-            (t1 - t0).as_secs_f64() * 1e3,
-            (t2 - t1).as_secs_f64() * 1e3,
-            rayon::current_num_threads(),
-            curve_rmse_stops(&rc.g[1], &f)
-        );
-        assert!(out.radiance.channels[1]
-            .data()
-            .iter()
-            .all(|v| v.is_finite()));
     }
 }

@@ -8,8 +8,7 @@
 //! blocks with kamadak-exif's writer spliced into JPEG APP1 segments, 0x0 images as
 //! hand-built PNG and TIFF headers, non-finite HDR images as hand-written PFMs.
 
-mod common;
-use common::{bin, write_bracket};
+use crate::common::{bin, write_bracket};
 
 use std::path::{Path, PathBuf};
 
@@ -84,28 +83,12 @@ fn rational(num: u32, denom: u32) -> exif::Value {
     exif::Value::Rational(vec![exif::Rational { num, denom }])
 }
 
-/// CRC-32 (PNG's polynomial), bit by bit: enough for a few header bytes.
-fn crc32(data: &[u8]) -> u32 {
-    let mut c = 0xFFFF_FFFFu32;
-    for &b in data {
-        c ^= b as u32;
-        for _ in 0..8 {
-            c = if c & 1 != 0 {
-                0xEDB8_8320 ^ (c >> 1)
-            } else {
-                c >> 1
-            };
-        }
-    }
-    !c
-}
-
 fn png_chunk(out: &mut Vec<u8>, kind: &[u8; 4], data: &[u8]) {
     out.extend_from_slice(&(data.len() as u32).to_be_bytes());
     let mut body = kind.to_vec();
     body.extend_from_slice(data);
     out.extend_from_slice(&body);
-    out.extend_from_slice(&crc32(&body).to_be_bytes());
+    out.extend_from_slice(&sharphdr::io::crc32(&body).to_be_bytes());
 }
 
 /// A PNG whose (correctly checksummed) header claims 0x0 pixels, followed by an empty IDAT.
@@ -362,13 +345,19 @@ fn bad_input_table() {
         Case { name: "--times too many", args: merge(&[g0, g1, g2], &["--times", "1/4,1,4,8", "-o", &o]), code: 2,
                says: strs(&["--times", "4 value(s) for 3 image(s)"]) },
         Case { name: "--times zero", args: merge(&[g0, g1, g2], &["--times", "0,1,4", "-o", &o]), code: 2,
-               says: strs(&["--times item 1", "not positive"]) },
+               says: strs(&["--times: item 1", "not positive"]) },
         Case { name: "--times negative", args: merge(&[g0, g1, g2], &["--times", "1/4,-1,4", "-o", &o]), code: 2,
-               says: strs(&["--times item 2", "not positive"]) },
+               says: strs(&["--times: item 2", "not positive"]) },
         Case { name: "--times unparsable", args: merge(&[g0, g1, g2], &["--times", "1/4,abc,4", "-o", &o]), code: 2,
-               says: strs(&["--times item 2", "abc", "not a number"]) },
+               says: strs(&["--times: item 2", "abc", "not a number"]) },
         Case { name: "--times zero denominator", args: merge(&[g0, g1, g2], &["--times", "1/0,1,4", "-o", &o]), code: 2,
-               says: strs(&["--times item 1", "zero denominator"]) },
+               says: strs(&["--times: item 1", "zero denominator"]) },
+        Case { name: "frame over the pixel limit",
+               args: merge(&[g0, g1, g2], &["--times", "1/4,1,4", "-o", &o, "--max-pixels", "1000"]), code: 1,
+               says: vec![s(g0), "above the limit of 1000 pixels".into(), "raise it with --max-pixels".into()] },
+        Case { name: "bracket over the memory budget",
+               args: merge(&[g0, g1, g2], &["--times", "1/4,1,4", "-o", &o, "--max-memory", "1M"]), code: 1,
+               says: strs(&["above the memory budget of 1 MiB", "raise it with --max-memory"]) },
         Case { name: "--reference out of range",
                args: merge(&[g0, g1, g2], &["--times", "1/4,1,4", "-o", &o, "--reference", "3"]), code: 2,
                says: strs(&["--reference 3", "0..2"]) },

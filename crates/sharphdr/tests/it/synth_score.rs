@@ -5,21 +5,9 @@ use sharphdr::image::{Image, Plane};
 use sharphdr::score::{self, ScoreParams};
 use sharphdr::synth::{self, Curve, SimParams, Truth};
 use sharphdr::Transform;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-fn data() -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/data"))
-}
-fn evalout() -> PathBuf {
-    std::env::var_os("SHARPHDR_EVAL_DEV")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../evalout/dev"))
-        })
-}
-fn eval_scripts() -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../../shared/eval"))
-}
+use crate::common::{eval_case, need, python_with, shared_data as data, shared_eval};
 
 /// Reads an RGB float image with the `image` crate (independent of `sharphdr::io`).
 fn read_rgb(path: &Path) -> Image {
@@ -169,6 +157,9 @@ fn shake_kernels_sum_to_one_and_are_centred() {
 
 #[test]
 fn levin_kernels_load_and_sum_to_one() {
+    if need(data().join("kernels")).is_none() {
+        return;
+    }
     for i in 1..=8 {
         let p = data().join(format!("kernels/levin2009/levin09_kernel{i}.txt"));
         let k = synth::load_kernel(&p).unwrap();
@@ -320,6 +311,9 @@ fn bad_parameters_are_refused() {
     })
     .is_usage());
     assert!(Curve::gamma(-1.0).is_err());
+    if need(data().join("crf")).is_none() {
+        return;
+    }
     let e = Curve::dorf(
         500,
         &data().join("crf/dorf_201_brightness.txt"),
@@ -331,6 +325,9 @@ fn bad_parameters_are_refused() {
 
 #[test]
 fn dorf_curve_matches_the_table() {
+    if need(data().join("crf")).is_none() {
+        return;
+    }
     let c = Curve::dorf(
         50,
         &data().join("crf/dorf_201_brightness.txt"),
@@ -343,8 +340,8 @@ fn dorf_curve_matches_the_table() {
     assert!((s[1023] - 1.0).abs() < 1e-6);
     assert!(s.windows(2).all(|w| w[1] >= w[0]));
     // forward.py's curve_samples for dorf10 (the StillLife-static5 case) agree
-    let truth = Truth::read(&evalout().join("StillLife-static5/truth.json"));
-    if let Ok(truth) = truth {
+    if let Some(case) = eval_case("StillLife-static5") {
+        let truth = Truth::read(&case.join("truth.json")).unwrap();
         let c10 = Curve::dorf(
             10,
             &data().join("crf/dorf_201_brightness.txt"),
@@ -363,11 +360,7 @@ fn dorf_curve_matches_the_table() {
 }
 
 fn stilllife_gt() -> Option<(Image, Truth)> {
-    let dir = evalout().join("StillLife-static5");
-    if !dir.join("gt.exr").exists() {
-        eprintln!("skipping: {} not found", dir.display());
-        return None;
-    }
+    let dir = eval_case("StillLife-static5")?;
     Some((
         read_rgb(&dir.join("gt.exr")),
         Truth::read(&dir.join("truth.json")).unwrap(),
@@ -470,19 +463,15 @@ fn score_agrees_with_score_py() {
     let Some((gt, truth)) = stilllife_gt() else {
         return;
     };
-    let probe = std::process::Command::new("python3")
-        .args(["-c", "import numpy, cv2, skimage, OpenEXR"])
-        .output();
-    if !probe.map(|o| o.status.success()).unwrap_or(false) {
-        eprintln!("skipping: python3 with numpy, cv2, skimage and OpenEXR is not importable");
+    if !python_with(&["numpy", "cv2", "skimage", "OpenEXR"]) {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
     let res = perturbed(&gt);
     let rpath = dir.path().join("result.pfm");
     write_pfm(&rpath, &res);
-    let gpath = evalout().join("StillLife-static5/gt.exr");
-    let tpath = evalout().join("StillLife-static5/truth.json");
+    let case = eval_case("StillLife-static5").unwrap();
+    let (gpath, tpath) = (case.join("gt.exr"), case.join("truth.json"));
     let script = format!(
         "import sys, json; sys.path.insert(0, {eval:?}); import hdrio, score\n\
          gt = hdrio.read_hdr({g:?}); r = hdrio.read_hdr({r:?})\n\
@@ -490,7 +479,7 @@ fn score_agrees_with_score_py() {
          a = score.score(r, gt, lum_range=score.measurable_range(t))\n\
          b = score.score(r, gt)\n\
          print(json.dumps([a, b]))",
-        eval = eval_scripts().to_string_lossy(),
+        eval = shared_eval().to_string_lossy(),
         g = gpath.to_string_lossy(),
         r = rpath.to_string_lossy(),
         t = tpath.to_string_lossy(),
@@ -544,10 +533,10 @@ fn score_agrees_with_score_py() {
 
 #[test]
 fn curve_error_agrees_with_score_py() {
-    let Ok(truth) = Truth::read(&evalout().join("StillLife-static5/truth.json")) else {
-        eprintln!("skipping: no StillLife-static5 truth");
+    let Some(case) = eval_case("StillLife-static5") else {
         return;
     };
+    let truth = Truth::read(&case.join("truth.json")).unwrap();
     // a gamma-2.0 response in the CSV form
     let mut csv = String::from("code,red,green,blue\n");
     for z in 0..256 {
@@ -561,23 +550,22 @@ fn curve_error_agrees_with_score_py() {
     let script = format!(
         "import sys, json; sys.path.insert(0, {e:?}); import score\n\
          print(score.curve_error({p:?}, json.load(open({t:?}))))",
-        e = eval_scripts().to_string_lossy(),
+        e = shared_eval().to_string_lossy(),
         p = p.to_string_lossy(),
-        t = evalout()
-            .join("StillLife-static5/truth.json")
-            .to_string_lossy()
+        t = case.join("truth.json").to_string_lossy()
     );
-    let Ok(out) = std::process::Command::new("python3")
-        .args(["-c", &script])
-        .output()
-    else {
-        eprintln!("skipping: no python3");
-        return;
-    };
-    if !out.status.success() {
-        eprintln!("skipping: {}", String::from_utf8_lossy(&out.stderr));
+    if !python_with(&["numpy"]) {
         return;
     }
+    let out = std::process::Command::new("python3")
+        .args(["-c", &script])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "score.py failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let py: f64 = String::from_utf8_lossy(&out.stdout).trim().parse().unwrap();
     assert!((ours - py).abs() < 1e-9, "{ours} vs {py}");
     assert!(ours > 0.05); // gamma 2 is not DoRF 10

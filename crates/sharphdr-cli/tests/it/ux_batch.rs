@@ -149,10 +149,7 @@ fn fixed_groups_with_times_for_pngs_and_memory_limit() {
     assert_eq!(o.status.code(), Some(2), "{}", text(&o));
 }
 
-/// The binary's EXIF writer, used here to make frames with capture times.
-#[allow(dead_code)]
-#[path = "../src/metadata.rs"]
-mod metadata;
+use crate::metadata;
 
 /// A JPEG with DateTimeOriginal `date` and ExposureTime `t`.
 fn dated_jpeg(p: &Path, t: f64, date: &str) {

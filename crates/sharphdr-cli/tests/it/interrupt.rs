@@ -2,8 +2,7 @@
 //! the signal number, says so on the first stderr line, and leaves neither an output nor a
 //! temporary file behind.
 
-mod common;
-use common::{bin, write_bracket};
+use crate::common::{bin, write_bracket};
 
 use std::path::Path;
 use std::process::Stdio;

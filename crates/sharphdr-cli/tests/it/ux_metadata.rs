@@ -4,10 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-/// The binary's EXIF writer, used here to make input frames with camera metadata.
-#[allow(dead_code)]
-#[path = "../src/metadata.rs"]
-mod metadata;
+use crate::metadata;
 
 fn frame_rgb(w: usize, h: usize, t: f64) -> Vec<u8> {
     let mut v = Vec::with_capacity(w * h * 3);
