@@ -28,3 +28,5 @@ fi
 command -v chromium >/dev/null || { apt-get update -qq && apt-get install -y -qq chromium >/dev/null; } ||
   echo "warning: could not install chromium; the browser tests will skip" >&2
 cargo test --workspace --all-targets
+# the library's documentation examples (--all-targets leaves doctests out)
+cargo test --doc -p sharphdr

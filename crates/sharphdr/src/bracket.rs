@@ -57,6 +57,29 @@ pub struct Frame {
     pub exif: Option<ExifInfo>,
 }
 
+impl Frame {
+    /// A frame made in memory rather than read from a file (a simulation's, a camera SDK's):
+    /// `codes` exposed for `time` (given by the caller, the relative exposure too), no EXIF;
+    /// `name` stands for the path in messages, `index` is its place in the caller's list.
+    pub fn from_codes(
+        name: impl Into<PathBuf>,
+        index: usize,
+        codes: Codes,
+        time: Seconds,
+    ) -> Frame {
+        Frame {
+            path: name.into(),
+            index,
+            bit_depth: codes.bits(),
+            codes,
+            time,
+            time_source: TimeSource::Given,
+            exposure: time.0,
+            exif: None,
+        }
+    }
+}
+
 /// Frames sorted by exposure, short to long, all the same size and channel count, exposures
 /// distinct, at least two.
 #[derive(Clone, Debug)]
