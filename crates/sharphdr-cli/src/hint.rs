@@ -12,7 +12,7 @@ pub fn for_remedy(r: Remedy) -> &'static str {
             or_no_deblur: false,
         } => "raise it with --max-memory",
         Remedy::RaiseMemoryBudget { or_no_deblur: true } => {
-            "raise it with --max-memory, or pass --no-deblur"
+            "raise the budget with --max-memory, or pass --no-deblur"
         }
     }
 }

@@ -357,7 +357,7 @@ fn bad_input_table() {
                says: vec![s(g0), "above the limit of 1000 pixels".into(), "raise it with --max-pixels".into()] },
         Case { name: "bracket over the memory budget",
                args: merge(&[g0, g1, g2], &["--times", "1/4,1,4", "-o", &o, "--max-memory", "1M"]), code: 1,
-               says: strs(&["above the memory budget of 1 MiB", "raise it with --max-memory"]) },
+               says: strs(&["above the memory budget of 1 MiB", "with --max-memory"]) },
         Case { name: "--reference out of range",
                args: merge(&[g0, g1, g2], &["--times", "1/4,1,4", "-o", &o, "--reference", "3"]), code: 2,
                says: strs(&["--reference 3", "0..2"]) },

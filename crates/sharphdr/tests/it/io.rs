@@ -458,10 +458,14 @@ fn bracket_level_errors() {
         "{m}"
     );
 
-    // wrong count of --times
+    // wrong count of times
     let e = io::load_bracket(&[a.clone(), b.clone()], Some(&t[..1])).unwrap_err();
     assert!(e.is_usage());
-    assert!(e.to_string().contains("1 value(s) but 2 image(s)"));
+    assert!(
+        e.to_string()
+            .contains("1 exposure time(s) given for 2 image(s)"),
+        "{e}"
+    );
 
     // one frame only
     let m = err_text(io::load_bracket(std::slice::from_ref(&a), Some(&t[..1])));
