@@ -78,7 +78,12 @@
 //! let rec = sharphdr::reconstruct(bracket, &params, &mut |_event| {})?;
 //! assert_eq!((rec.radiance.width(), rec.radiance.height()), (w, h));
 //!
-//! let s = score::score(&rec.radiance, &sim.gt, &ScoreParams::default())?;
+//! // a small image: a narrower crop than the default 40 px margin
+//! let scoring = ScoreParams {
+//!     margin: Some(8),
+//!     ..ScoreParams::default()
+//! };
+//! let s = score::score(&rec.radiance, &sim.gt, &scoring)?;
 //! assert!(s.log2_rmse < 0.5, "log2 RMSE {} stops", s.log2_rmse);
 //! # Ok::<(), sharphdr::Error>(())
 //! ```
