@@ -14,17 +14,17 @@ use sharphdr::score::{self, ScoreParams};
 use sharphdr::synth::{self, SimParams};
 use sharphdr::{io, Bracket, Frame, Image, Params, Plane, Seconds};
 
-/// Blocks of radiance over four decades with soft shading, and a bright disc.
+/// Blocks of radiance over three decades with soft shading, and a bright disc.
 fn procedural_scene(w: usize, h: usize) -> Image {
     let planes = [1.0f32, 0.9, 0.7]
         .iter()
         .map(|&k| {
             Plane::from_fn(w, h, |x, y| {
                 let block = ((x / 40) * 7 + (y / 40) * 3) % 9;
-                let base = 10f32.powf(block as f32 * 0.5 - 2.0);
+                let base = 10f32.powf(block as f32 * 0.375 - 1.5);
                 let shade = 1.0 + 0.3 * (x as f32 * 0.05).sin() * (y as f32 * 0.07).cos();
                 let (dx, dy) = (x as f32 - 0.7 * w as f32, y as f32 - 0.3 * h as f32);
-                let disc = if dx * dx + dy * dy < 100.0 { 50.0 } else { 0.0 };
+                let disc = if dx * dx + dy * dy < 100.0 { 20.0 } else { 0.0 };
                 k * (base * shade + disc)
             })
         })
@@ -38,10 +38,10 @@ fn main() -> Result<(), sharphdr::Error> {
         None => (procedural_scene(320, 240), None),
     };
     let params = SimParams {
-        frames: 3,
-        stops: 2.0,
-        // shake of 1, 5 and 9 px (short to long exposure), seeded
-        kernels: synth::shake_kernels(&[1.0, 5.0, 9.0], 7),
+        frames: 5,
+        stops: 1.5,
+        // shake growing with the exposure, 1 to 9 px, seeded
+        kernels: synth::shake_kernels(&[1.0, 3.0, 5.0, 7.0, 9.0], 7),
         max_shift_px: 4.0,
         max_theta_deg: 0.3,
         seed: 7,
@@ -84,8 +84,14 @@ fn main() -> Result<(), sharphdr::Error> {
         let rec = sharphdr::reconstruct(bracket()?, &params, &mut |_| {})?;
         let s = score::score(&rec.radiance, &sim.gt, &scoring)?;
         println!(
-            "{name:>20}: PSNR-mu {:.2} dB, SSIM-mu {:.3}, log2 RMSE {:.3} stops",
-            s.psnr_mu, s.ssim_mu, s.log2_rmse
+            "{name:>20}: PSNR-mu {:.2} dB, SSIM-mu {:.3}, log2 RMSE {:.3} stops{}",
+            s.psnr_mu,
+            s.ssim_mu,
+            s.log2_rmse,
+            match rec.deblur_check {
+                Some((_, true)) => " (deblurring rejected by its guard: the merge)",
+                _ => "",
+            }
         );
     }
     Ok(())
