@@ -13,8 +13,9 @@ use std::time::Instant;
 mod overlap;
 pub use overlap::{load_and_align, AlignRequest, Loaded};
 
-/// Parameters of [`reconstruct`].
-#[derive(Clone, Debug, Default)]
+/// Parameters of [`reconstruct`]. The default is [`crate::Preset::Balanced`], what the
+/// command line does by default (deblurring on).
+#[derive(Clone, Debug)]
 pub struct Params {
     /// Index (into the sorted bracket, short to long) of the reference frame; default the
     /// middle exposure.
@@ -32,7 +33,8 @@ pub struct Params {
     pub response: ResponseParams,
     /// Use this response instead of recovering one.
     pub response_in: Option<ResponseCurve>,
-    /// Run the joint deblurring after the merge (`None`: the classic result).
+    /// Run the joint deblurring after the merge (`None`: the classic result; the default:
+    /// [`DeblurParams::default`]).
     pub deblur: Option<DeblurParams>,
     /// Given kernels, one per frame in sorted order (short to long), for a non-blind
     /// deconvolution: with `deblur` set, its kernel estimation is skipped and its final
@@ -150,7 +152,7 @@ pub fn reconstruct_with(
             if memory_need(&shape, false, 1) <= budget {
                 warnings.push(format!(
                     "deblurring skipped: it needs about {} MiB, above the memory budget of {}; \
-                     merged without it (raise --max-memory to deblur)",
+                     merged without it",
                     need.div_ceil(1 << 20),
                     format_bytes(budget)
                 ));
@@ -588,8 +590,8 @@ pub fn format_bytes(b: u64) -> String {
 }
 
 /// Refuses a bracket of `shape` whose estimated peak ([`memory_need`] with one frame aligned
-/// at a time) exceeds `budget` bytes, with an [`Error::Bracket`] that gives both and how to
-/// raise the budget.
+/// at a time) exceeds `budget` bytes, with an [`Error::Bracket`] that gives both (its
+/// [`Error::remedy`]: raise the budget).
 pub fn check_budget(shape: &Shape, deblur: bool, budget: u64) -> Result<()> {
     let need = memory_need(shape, deblur, 1);
     if need <= budget {
@@ -597,7 +599,7 @@ pub fn check_budget(shape: &Shape, deblur: bool, budget: u64) -> Result<()> {
     }
     Err(Error::Bracket(format!(
         "{} frames of {}x{} ({} channel(s), {}-bit) need about {} MiB, above the memory \
-         budget of {}; raise it with --max-memory{}",
+         budget of {}{}",
         shape.frames,
         shape.width,
         shape.height,
@@ -606,7 +608,7 @@ pub fn check_budget(shape: &Shape, deblur: bool, budget: u64) -> Result<()> {
         need.div_ceil(1 << 20),
         format_bytes(budget),
         if deblur {
-            " or merge without deblurring (its full-frame solves need most of it)"
+            "; merging without deblurring needs less (its full-frame solves need most of it)"
         } else {
             ""
         }
@@ -760,6 +762,7 @@ mod tests {
             no_align: true,
             response_in: Some(ResponseCurve::linear(3)),
             max_memory: Some(1 << 20),
+            deblur: None,
             ..Params::default()
         };
         let mut events = 0;
