@@ -82,6 +82,7 @@ impl Preset {
             reference: None,
             no_align: false,
             alignment_in: None,
+            alignment_checks: None,
             align: self.align(),
             response: self.response(),
             response_in: None,

@@ -595,6 +595,7 @@ fn refine_sigma(l: usize, refine_end: usize) -> f64 {
 mod tests {
     use super::*;
     use crate::image::CodeData;
+    use pyramid::half_level_of_rows;
 
     /// `compose` maps every point as the two motions applied in turn (through
     /// `rigid::matrix`), and the identity is neutral on either side.

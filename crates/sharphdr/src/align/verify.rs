@@ -445,3 +445,78 @@ impl Scorer {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A textured plane of codes, `gain` times brighter, shifted by `(sx, sy)` pixels (the
+    /// scene point at p of the reference appears at p + s in the frame).
+    fn scene(w: usize, h: usize, gain: f32, sx: f64, sy: f64) -> Plane<f32> {
+        Plane::from_fn(w, h, |x, y| {
+            let (u, v) = (x as f64 - sx, y as f64 - sy);
+            let t = 0.5
+                + 0.25 * (u / 7.0).sin() * (v / 11.0).cos()
+                + 0.2 * ((u + 2.0 * v) / 23.0).sin();
+            (gain * (40.0 + 120.0 * t as f32)).min(255.0)
+        })
+    }
+
+    fn shift(dx: f64, dy: f64) -> Transform {
+        Transform {
+            dx,
+            dy,
+            theta_deg: 0.0,
+        }
+    }
+
+    /// The true motion wins against the identity across an exposure difference; a wrong one
+    /// is refused; a frame that did not move keeps the identity whatever the candidates.
+    #[test]
+    fn the_identity_stands_unless_a_candidate_is_better() {
+        let (w, h) = (240, 180);
+        let scorer = Scorer::new(&scene(w, h, 1.0, 0.0, 0.0), 0);
+        let moved = scene(w, h, 1.4, 5.0, -3.0);
+        let e = scorer.choose(&moved, &[(Candidate::Refined, shift(5.0, -3.0))]);
+        assert_eq!(e.check.candidate, Candidate::Refined, "{e:?}");
+        assert!(e.check.score > e.check.identity_score + 0.3, "{e:?}");
+        assert!(e.check.z >= MIN_Z && e.check.tiles >= MIN_TILES, "{e:?}");
+        // a wrong motion, preferred by the estimator, is not applied; the right one behind it is
+        let e = scorer.choose(
+            &moved,
+            &[
+                (Candidate::Refined, shift(-20.0, 9.0)),
+                (Candidate::Bitmap, shift(5.0, -3.0)),
+            ],
+        );
+        assert_eq!(e.transform, shift(5.0, -3.0), "{e:?}");
+        // a frame that did not move: large and sub-pixel candidates both lose to the identity
+        let still = scene(w, h, 0.7, 0.0, 0.0);
+        for t in [shift(12.0, 4.0), shift(0.3, -0.2)] {
+            let e = scorer.choose(&still, &[(Candidate::Refined, t)]);
+            assert_eq!(e.check.candidate, Candidate::Identity, "{t:?}: {e:?}");
+            assert_eq!(e.transform, Transform::default());
+        }
+    }
+
+    /// A constant band touching the border is a fill (left out, with its margin); a constant
+    /// region inside the frame is not.
+    #[test]
+    fn fills_touch_the_border() {
+        let (w, h) = (40, 30);
+        let p = Plane::from_fn(w, h, |x, y| {
+            if y < 6 {
+                0.0 // a band at the top
+            } else if (15..25).contains(&x) && (12..20).contains(&y) {
+                255.0 // a clipped patch inside
+            } else {
+                ((x * 7 + y * 13) % 50) as f32 + 60.0
+            }
+        });
+        let f = fills(&p, 2);
+        assert_eq!(f.get(10, 0), 1);
+        assert_eq!(f.get(10, 7), 1, "the band's margin");
+        assert_eq!(f.get(10, 9), 0);
+        assert_eq!(f.get(20, 15), 0, "a clipped patch inside is not a fill");
+    }
+}

@@ -1,22 +1,25 @@
 //! Real photographs (`../shared/data`): Debevec's registered memorial frames, whose true motion
 //! is zero, scored against his radiance map; the frobisher tripod bracket. The classic path
-//! (the library's default parameters, no deblurring), as `../shared/eval/real.py` measures it.
-//! Skipped with a message when the data is missing, unless `SHARPHDR_REQUIRE_DATA` is set.
+//! (the library's defaults without deblurring), as `../shared/eval/real.py` measures it.
 
+use crate::common;
 use sharphdr::score::{score, ScoreParams};
 use sharphdr::{io, reconstruct, Params, Seconds, Transform};
 use std::path::{Path, PathBuf};
 
+/// `../shared/data` when its memorial stack is there; otherwise [`common::skip`] and `None`.
 fn data() -> Option<PathBuf> {
-    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data");
-    if d.join("brackets/memorial/exposures.txt").exists() {
-        return Some(d);
+    let d = common::shared_data();
+    common::need(d.join("brackets/memorial/exposures.txt"))?;
+    Some(d)
+}
+
+/// The classic path (no deblurring): what the alignment alone gives.
+fn classic() -> Params {
+    Params {
+        deblur: None,
+        ..Params::default()
     }
-    if std::env::var_os("SHARPHDR_REQUIRE_DATA").is_some() {
-        panic!("{} missing (SHARPHDR_REQUIRE_DATA is set)", d.display());
-    }
-    eprintln!("skipped: {} missing", d.display());
-    None
 }
 
 /// The largest displacement of `t` over the corners of a `w` x `h` frame, pixels.
@@ -74,7 +77,7 @@ fn memorial_registered_frames_stay_put() {
             let b = io::load_bracket(&paths, Some(&times)).unwrap();
             let p = Params {
                 no_align,
-                ..Params::default()
+                ..classic()
             };
             reconstruct(b, &p, &mut |_| {}).unwrap()
         };
@@ -119,7 +122,7 @@ fn frobisher_tripod_bracket_stays_put() {
     paths.sort();
     let b = io::load_bracket(&paths, None).unwrap();
     let (w, h) = (b.width(), b.height());
-    let rec = reconstruct(b, &Params::default(), &mut |_| {}).unwrap();
+    let rec = reconstruct(b, &classic(), &mut |_| {}).unwrap();
     for (i, t) in rec.alignment.iter().enumerate() {
         let m = worst_motion(t, w, h);
         assert!(m <= 0.3, "frame {i}: {t:?} moves {m:.2} px");
