@@ -44,12 +44,9 @@ pub struct AlignParams {
     /// exposure steps shorter than the reference is aligned to the next longer frame and its
     /// motion chained to the reference's ([`compose`]), instead of aligned to the reference
     /// directly. Default true: a short frame has more in common with its neighbour (one step
-    /// of exposure, less blur) than with a reference two or more steps longer and blurred;
-    /// measured on the dev evaluation brackets (levin5, the five-frame sets: shortest frame
-    /// 0.2-7.5 px from the centroid-consistent truth aligned directly, 0.2-3.2 px chained)
-    /// the classic merges gain up to 1.8 dB PSNR-mu (see README). The longer frames stay
-    /// aligned to the reference: chained through their blurred neighbours they measured worse
-    /// (2-13 px).
+    /// of exposure, less blur) than with a reference two or more steps longer and blurred.
+    /// Longer frames stay aligned to the reference (their neighbours are more blurred).
+    /// Measurements: `docs/tuning.md` (Alignment).
     pub chain_short: bool,
 }
 
@@ -91,17 +88,15 @@ const COARSE_MIN_SIDE: usize = 48;
 /// The refinement's finest level has at most this many pixels (a 2000x1500 frame is refined
 /// at half resolution: its accuracy there is still a small fraction of a full pixel).
 const REFINE_MAX_PIXELS: usize = 600_000;
-/// Smoothing of the finest refinement level, full-resolution pixels (measured on the dev
-/// brackets: frames with different blur agree best at a scale of a few pixels).
+/// Smoothing of the finest refinement level, full-resolution pixels: frames with different
+/// blur agree best at a scale of a few pixels (`docs/tuning.md`).
 const REFINE_SIGMA_FULL: f64 = 3.0;
 /// Smoothing of the coarser refinement levels, level pixels.
 const REFINE_SIGMA_COARSE: f64 = 1.0;
 /// The Gauss-Newton result at the finest refinement level is trusted only when at least this
 /// fraction of the level's pixels is usable (unclipped, not near-black) in both frames;
-/// otherwise the bitmap search goes on to full resolution instead. Measured on the big
-/// evaluation case (a dim candle-lit scene, 36 % of the reference and 54 % of the shortest
-/// frame at codes 0-3): 1-4 % usable, and the refinement drifted 5-6 px and 0.4 degree from
-/// the truth where the full-resolution bitmaps come within 0.3-1.7 px and 0.04 degree.
+/// otherwise the bitmap search goes on to full resolution instead: on so few pixels the
+/// refinement drifts where the bitmaps, which need no mid-tones, do not (`docs/tuning.md`).
 const MIN_REFINE_USABLE: f64 = 0.05;
 
 /// Estimates the motion of `moving` against `reference`, both grey code planes in `[0, 255]`
@@ -435,10 +430,7 @@ impl Reference {
     /// One level of the bitmap search: the full search at the coarsest level, else +-1 pixel
     /// and +-`angle_steps` angle steps around `t` (full-resolution units in and out). Each
     /// rotation of the moving level is thresholded at the pair's quantile of its values inside
-    /// the frame, the reference at its own. (One threshold per level for all rotations, from
-    /// the unrotated level, was tried: a little faster, the same estimates on the dev and big
-    /// brackets but for two, one of them on the shipped sample 0.14 degree farther from the
-    /// truth.)
+    /// the frame, the reference at its own.
     fn bitmap_level<S: Fn(usize, usize, &mut [f32]) + Sync>(
         &self,
         l: usize,

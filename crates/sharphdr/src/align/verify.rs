@@ -27,7 +27,6 @@ const WELL_HIGH: f32 = 247.0;
 /// level pixel): frames of different blur agree at a scale of a few pixels (the refinement's
 /// `REFINE_SIGMA_FULL`).
 const SIGMA_FULL: f64 = 3.0;
-/// Tiles per side of the grid the gain over the identity is measured on.
 /// Side of the tiles the gain's standard error is measured over, level pixels (about five
 /// smoothing lengths at full resolution: neighbouring tiles nearly independent).
 const TILE: usize = 16;
