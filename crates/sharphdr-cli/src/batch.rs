@@ -142,24 +142,6 @@ pub fn group_photos(photos: &[Photo], group: Option<usize>, gap_s: f64) -> Vec<V
     out
 }
 
-/// Parses a byte count: "4GiB", "512M", "1000000".
-pub fn parse_bytes(s: &str) -> Option<u64> {
-    let t = s.trim();
-    let t = t
-        .strip_suffix("iB")
-        .or_else(|| t.strip_suffix('B'))
-        .unwrap_or(t);
-    let (num, mult) = match t.chars().last()? {
-        'K' | 'k' => (&t[..t.len() - 1], 1u64 << 10),
-        'M' | 'm' => (&t[..t.len() - 1], 1 << 20),
-        'G' | 'g' => (&t[..t.len() - 1], 1 << 30),
-        'T' | 't' => (&t[..t.len() - 1], 1 << 40),
-        _ => (t, 1),
-    };
-    let v: f64 = num.trim().parse().ok()?;
-    (v.is_finite() && v > 0.0).then_some((v * mult as f64) as u64)
-}
-
 fn scan(dir: &Path) -> Result<Vec<Photo>, Failure> {
     let rd = std::fs::read_dir(dir)
         .map_err(|e| usage(format!("{}: cannot read the folder ({e})", dir.display())))?;
@@ -264,7 +246,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     if !(a.gap.is_finite() && a.gap >= 0.0) {
         return Err(usage(format!("--gap {}: expected seconds >= 0", a.gap)));
     }
-    let max_memory = parse_bytes(&a.max_memory).ok_or_else(|| {
+    let max_memory = crate::bytes::parse_bytes(&a.max_memory).ok_or_else(|| {
         usage(format!(
             "--max-memory {:?}: expected a byte count such as 4GiB or 512M",
             a.max_memory
@@ -571,10 +553,10 @@ mod tests {
 
     #[test]
     fn byte_counts() {
-        assert_eq!(parse_bytes("4GiB"), Some(4 << 30));
-        assert_eq!(parse_bytes("512M"), Some(512 << 20));
-        assert_eq!(parse_bytes("1000"), Some(1000));
-        assert_eq!(parse_bytes("lots"), None);
-        assert_eq!(parse_bytes("0"), None);
+        assert_eq!(crate::bytes::parse_bytes("4GiB"), Some(4 << 30));
+        assert_eq!(crate::bytes::parse_bytes("512M"), Some(512 << 20));
+        assert_eq!(crate::bytes::parse_bytes("1000"), Some(1000));
+        assert_eq!(crate::bytes::parse_bytes("lots"), None);
+        assert_eq!(crate::bytes::parse_bytes("0"), None);
     }
 }

@@ -3,6 +3,7 @@
 //! (130 SIGINT, 143 SIGTERM; nothing partial is left behind, see `signal.rs`).
 
 mod batch;
+mod bytes;
 pub mod extras;
 pub mod font;
 pub mod hint;

@@ -423,7 +423,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let deblur = settings.stages.deblur.then(|| settings.deblur.clone());
 
     let t_start = Instant::now();
-    let max_memory = crate::batch::parse_bytes(&a.max_memory).ok_or_else(|| {
+    let max_memory = crate::bytes::parse_bytes(&a.max_memory).ok_or_else(|| {
         usage(format!(
             "--max-memory {:?}: expected a byte count such as 4GiB or 512M",
             a.max_memory

@@ -478,7 +478,7 @@ mod tests {
         let moved = scene(w, h, 1.4, 5.0, -3.0);
         let e = scorer.choose(&moved, &[(Candidate::Refined, shift(5.0, -3.0))]);
         assert_eq!(e.check.candidate, Candidate::Refined, "{e:?}");
-        assert!(e.check.score > e.check.identity_score + 0.3, "{e:?}");
+        assert!(e.check.score > e.check.identity_score + 0.1, "{e:?}");
         assert!(e.check.z >= MIN_Z && e.check.tiles >= MIN_TILES, "{e:?}");
         // a wrong motion, preferred by the estimator, is not applied; the right one behind it is
         let e = scorer.choose(

@@ -384,9 +384,10 @@ fn refined_motion_on_an_evaluation_bracket() {
     let longest = frames.len() - 1;
     let (th0, d0) = error(&plain.alignment[longest], longest);
     let (th1, d1) = error(&refined.alignment[longest], longest);
-    assert!(th0 > 0.1, "the classic estimate's rotation error {th0}");
+    // (the classic estimate's rotation is 0.06 deg off since the alignment check takes the
+    // bitmaps' motion for this frame, 0.16 before: the re-fit must still beat it)
     assert!(
-        th1 < 0.05,
+        th1 < 0.05 && th1 < th0,
         "refined rotation error {th1} deg (classic {th0})"
     );
     assert!(d1 < d0, "refined shift error {d1} px (classic {d0})");
