@@ -277,8 +277,7 @@ fn add_counts(mut a: Vec<u64>, b: Vec<u64>) -> Vec<u64> {
 }
 
 /// Four interleaved partial histograms (no store-to-load chain where neighbouring values
-/// share a bin, as they do in flat or black regions; for the rows of a rotation it measured
-/// only a few per cent faster than one histogram), non-finite values counted in a bin of
+/// share a bin, as they do in flat or black regions), non-finite values counted in a bin of
 /// their own (1024), no branches.
 struct SubCounts(Vec<[u32; 1025]>);
 

@@ -145,22 +145,10 @@ fn fills(p: &Plane<f32>, margin: usize) -> Plane<u8> {
             visit(x, y + 1);
         }
     }
-    // the margin (separable: rows, then columns)
-    let mut rows = Plane::<u8>::new(w, h);
-    for y in 0..h {
-        for x in 0..w {
-            let (x0, x1) = (x.saturating_sub(margin), (x + margin).min(w - 1));
-            rows.set(x, y, fill.row(y)[x0..=x1].contains(&1) as u8);
-        }
-    }
-    let mut out = Plane::<u8>::new(w, h);
-    for y in 0..h {
-        let (y0, y1) = (y.saturating_sub(margin), (y + margin).min(h - 1));
-        for x in 0..w {
-            out.set(x, y, (y0..=y1).any(|yy| rows.get(x, yy) == 1) as u8);
-        }
-    }
-    out
+    // the margin: the window maximum the deblurring's clamp uses
+    let f = Plane::from_vec(w, h, fill.data().iter().map(|&v| v as f32).collect());
+    let (_, hi) = crate::deblur::grid::window_extremes(&f, margin);
+    Plane::from_vec(w, h, hi.iter().map(|&v| (v > 0.0) as u8).collect())
 }
 
 /// The smoothed log codes of a level and its usable pixels (1.0 well exposed and not a fill,

@@ -83,7 +83,7 @@ pub(super) fn erode(valid: &[f32], w: usize, h: usize, r: usize) -> Vec<f32> {
 /// at the borders: only pixels inside count), row-major `w * h` each. Separable, each pass
 /// the van Herk / Gil-Werman running extreme (three comparisons per pixel whatever `r`), rows
 /// in parallel; the column pass runs on the transpose. NaNs are ignored as by `f32::min`.
-pub(super) fn window_extremes(p: &Plane<f32>, r: usize) -> (Vec<f32>, Vec<f32>) {
+pub(crate) fn window_extremes(p: &Plane<f32>, r: usize) -> (Vec<f32>, Vec<f32>) {
     let (w, h) = (p.width(), p.height());
     let lo = extreme_rows(p.data(), h, w, r, f32::min, f32::INFINITY);
     let hi = extreme_rows(p.data(), h, w, r, f32::max, f32::NEG_INFINITY);

@@ -32,7 +32,7 @@ pub mod motion;
 
 mod blind;
 mod crop;
-mod grid;
+pub(crate) mod grid;
 mod guard;
 mod observe;
 mod paper;

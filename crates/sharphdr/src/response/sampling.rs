@@ -147,9 +147,7 @@ pub fn flatness_of(guide: &Plane<f32>) -> Plane<f32> {
 /// The sampler's candidate pixels: on large frames a regular grid of 150 000 to 600 000
 /// (the stride the largest whose grid keeps at least 150 000: the default 1000 samples per
 /// channel come from the flattest quarter of each of 16 code bands, so a denser grid only
-/// costs time; on the 2000x1500 speed case, stride 4 instead of 2 measured the same scores
-/// and curve errors within the spread between seeds, 0.029-0.043 stops over six seeds
-/// against 0.025-0.053, and a response stage of 27 ms instead of 64), every interior pixel
+/// costs time; `docs/tuning.md`), every interior pixel
 /// on frames under 600 000 pixels; candidate `k` is pixel
 /// `(xs[k % nx], ys[k / nx])`, row-major, so that k's order is the pixel index's.
 #[derive(Clone, Debug)]
