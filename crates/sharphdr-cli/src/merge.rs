@@ -655,6 +655,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
             "reference": rec.reference,
             "frames": frames_info,
             "alignment": rec.alignment,
+            // the frames (sorted order) left out of the merge: no motion aligns them
+            "excluded": rec.excluded,
             // per frame: which candidate motion won and against what (null: the reference,
             // given motions, no alignment)
             "alignment_checks": rec.alignment_checks.iter().enumerate().map(|(i, c)| c.map(|c| {
@@ -669,6 +671,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
                     "usable": c.usable,
                     "tiles": c.tiles,
                     "verified": c.tiles >= sharphdr::align::verify::MIN_TILES,
+                    "null_z": c.null_z,
+                    "aligned": c.aligned(),
                 })
             })).collect::<Vec<_>>(),
             "milliseconds": stages,

@@ -75,7 +75,11 @@ pub struct Reconstruction {
     /// ([`align::verify`]; a chained frame's: its link to the next longer frame); `None` for
     /// the reference, given motions and a bracket not aligned.
     pub alignment_checks: Vec<Option<align::Check>>,
-    /// Per pixel, the frame the merge trusted most.
+    /// The frames (sorted order) left out of the response, the merge and the deblurring: no
+    /// candidate motion aligns them with confidence ([`align::Check::aligned`]), or their
+    /// motion is chained through such a frame. Each is named in `warnings`.
+    pub excluded: Vec<usize>,
+    /// Per pixel, the frame the merge trusted most (sorted order, every frame counted).
     pub trusted: Plane<u8>,
     /// Index of the reference frame (sorted order).
     pub reference: usize,
@@ -254,12 +258,43 @@ pub fn reconstruct_with(
         }
     }
     cancel.check()?;
-    let exposures = bracket.exposures();
-    // move the codes out of the bracket (no copy)
+    // frames no candidate aligns with confidence are left out of every later stage (their
+    // motion and check still reported); the stages below see the kept frames only, in order
+    let excluded = unaligned(&bracket, &alignment_checks, reference, &params.align)?;
+    for &i in &excluded {
+        warnings.push(format!(
+            "{}: left out of the merge: {}",
+            bracket.frames()[i].path.display(),
+            why_unaligned(&alignment_checks, i)
+        ));
+    }
+    let kept_idx: Vec<usize> = (0..n).filter(|i| !excluded.contains(i)).collect();
+    let all_alignment = alignment;
+    let mut alignment: Vec<Transform> = kept_idx.iter().map(|&i| all_alignment[i]).collect();
+    let reference_all = reference;
+    let reference = kept_idx
+        .iter()
+        .position(|&i| i == reference_all)
+        .expect("the reference is never left out");
+    let n_all = n;
+    let n = kept_idx.len();
+    let kernels_in: Option<Vec<Kernel>> =
+        params.kernels_in.as_ref().map(|k| match k.len() == n_all {
+            true => kept_idx.iter().map(|&i| k[i].clone()).collect(),
+            // (a wrong count: refused by the deblurring, naming it)
+            false => k.clone(),
+        });
+    let all_exposures = bracket.exposures();
+    let exposures: Vec<f64> = kept_idx.iter().map(|&i| all_exposures[i]).collect();
+    // move the kept frames' codes out of the bracket (no copy)
     let codes: Vec<Codes> = bracket
         .frames_mut()
         .iter_mut()
-        .map(|f| std::mem::replace(&mut f.codes, Codes::new(0, 0, 1, CodeData::U8(Vec::new()))))
+        .enumerate()
+        .filter(|(i, _)| kept_idx.contains(i))
+        .map(|(_, f)| {
+            std::mem::replace(&mut f.codes, Codes::new(0, 0, 1, CodeData::U8(Vec::new())))
+        })
         .collect();
     drop(bracket);
     // full-frame path (deblurring): every frame warped once into f32 (its compact codes
@@ -274,7 +309,7 @@ pub fn reconstruct_with(
     // frames again (DeblurParams::refine_motion): their codes are kept, where the memory
     // budget allows it
     let refine = match deblur_params {
-        Some(dp) => dp.refine_motion && params.kernels_in.is_none() && !params.no_align,
+        Some(dp) => dp.refine_motion && kernels_in.is_none() && !params.no_align,
         None => false,
     };
     let refine = refine && {
@@ -393,7 +428,7 @@ pub fn reconstruct_with(
                     reference,
                     cancel: Some(cancel),
                 };
-                let out = match &params.kernels_in {
+                let out = match &kernels_in {
                     Some(given) => deblur::deblur_given(&input, given, dp, progress)?,
                     None => deblur::deblur(&input, dp, progress)?,
                 };
@@ -475,6 +510,31 @@ pub fn reconstruct_with(
         progress(Event::Warning(w.clone()));
     }
 
+    // back to every frame's index: the kept frames' motions (re-fitted or not), a left-out
+    // frame's as estimated; its kernel the delta; the trusted map's frames renumbered
+    let mut full_alignment = all_alignment;
+    for (k, &i) in kept_idx.iter().enumerate() {
+        full_alignment[i] = alignment[k];
+    }
+    let kernels = if kernels.is_empty() || excluded.is_empty() {
+        kernels
+    } else {
+        let size = kernels[0].size();
+        let mut it = kernels.into_iter();
+        (0..n_all)
+            .map(|i| match excluded.contains(&i) {
+                true => Kernel::delta(size),
+                false => it.next().expect("one kernel per kept frame"),
+            })
+            .collect()
+    };
+    let mut trusted = merged.trusted;
+    if !excluded.is_empty() {
+        for t in trusted.data_mut() {
+            *t = kept_idx.get(*t as usize).map_or(*t, |&i| i as u8);
+        }
+    }
+
     Ok(Reconstruction {
         radiance,
         classic,
@@ -484,13 +544,71 @@ pub fn reconstruct_with(
         response_change,
         crop_low_frequency_change,
         response: curve,
-        alignment,
+        alignment: full_alignment,
         alignment_checks,
-        trusted: merged.trusted,
-        reference,
+        excluded,
+        trusted,
+        reference: reference_all,
         timings,
         warnings,
     })
+}
+
+/// The frames (sorted order) to leave out: those whose check says no candidate aligns them
+/// with confidence, and the frames chained through one (their motion composes its link).
+/// Frames without a check (the reference, given motions without checks, no alignment) stay.
+/// An error naming the frames when fewer than two would remain.
+fn unaligned(
+    bracket: &Bracket,
+    checks: &[Option<align::Check>],
+    reference: usize,
+    align: &AlignParams,
+) -> Result<Vec<usize>> {
+    let n = checks.len();
+    let mut out = vec![false; n];
+    for (i, c) in checks.iter().enumerate() {
+        out[i] = i != reference && c.is_some_and(|c| !c.aligned());
+    }
+    for i in (0..n).rev() {
+        if align.chain_short && i + 1 < reference && out[i + 1] {
+            out[i] = true;
+        }
+    }
+    let excluded: Vec<usize> = (0..n).filter(|&i| out[i]).collect();
+    if n - excluded.len() < 2 {
+        let names = |keep: bool| {
+            (0..n)
+                .filter(|&i| out[i] != keep)
+                .map(|i| bracket.frames()[i].path.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        return Err(Error::Bracket(format!(
+            "no motion aligns {} with the reference {} with confidence (another scene, too \
+             little overlap, or too little well exposed in both); fewer than two frames remain",
+            names(false),
+            names(true)
+        )));
+    }
+    Ok(excluded)
+}
+
+/// Why frame `i` was left out (for its warning).
+fn why_unaligned(checks: &[Option<align::Check>], i: usize) -> String {
+    match checks[i] {
+        Some(c) if !c.aligned() => format!(
+            "no motion aligns it with confidence (its best scored {:.2}, {:.1} deviations above \
+             unrelated motions; {} or {} needed: another scene, or too little overlap)",
+            c.score,
+            c.null_z,
+            align::verify::SURE_SCORE,
+            align::verify::MIN_NULL_Z
+        ),
+        _ => format!(
+            "its motion is chained through frame {} (sorted order), which was left out",
+            i + 1
+        ),
+    }
 }
 
 /// Each frame's motion but the reference's re-fitted against the reference with the

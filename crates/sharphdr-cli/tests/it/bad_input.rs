@@ -184,6 +184,18 @@ fn bad_input_table() {
     std::fs::create_dir_all(&outdir).unwrap();
     let good = write_bracket(&inp, &[0.25, 1.0, 4.0], 64, 48);
     let (g0, g1, g2) = (good[0].as_path(), good[1].as_path(), good[2].as_path());
+    // another scene: stripes of another period and direction, beside a frame of the synthetic
+    // bracket (large enough for the alignment check to measure: 160 x 120)
+    let scene_dir = dir.join("scene");
+    std::fs::create_dir_all(&scene_dir).unwrap();
+    let first = write_bracket(&scene_dir, &[0.25], 160, 120).remove(0);
+    let scene2 = scene_dir.join("stripes.png");
+    image::RgbImage::from_fn(160, 120, |x, y| {
+        let v = (128.0 + 70.0 * ((x as f64 - 2.0 * y as f64) / 5.0).sin()) as u8;
+        image::Rgb([v, v, v])
+    })
+    .save(&scene2)
+    .unwrap();
     let out = outdir.join("out.exr");
     let o = s(&out);
     let mk = |name: &str, bytes: &[u8]| -> PathBuf {
@@ -391,6 +403,9 @@ fn bad_input_table() {
                says: vec![s(&nan_pfm), "2 NaN".into()] },
         Case { name: "score: ground truth with infinite pixels", args: strs(&["score", &s(&fine_pfm), &s(&inf_pfm)]), code: 1,
                says: vec![s(&inf_pfm), "64 infinite".into()] },
+        Case { name: "a frame no motion aligns with the other (another scene)",
+               args: merge(&[&first, &scene2], &["--times", "1/4,4", "-o", &o]), code: 1,
+               says: vec![s(&scene2), s(&first), "with confidence".into()] },
         Case { name: "no subcommand", args: vec![], code: 2, says: vec![] },
         Case { name: "unknown flag", args: merge(&[g0, g1], &["--bogus", "-o", &o]), code: 2,
                says: strs(&["--bogus"]) },

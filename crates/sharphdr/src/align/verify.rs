@@ -41,6 +41,25 @@ pub const MIN_TILES: usize = 4;
 pub const MIN_Z: f64 = 2.0;
 /// A fill holds a constant window of this many pixels each way.
 const FILL_RUN: usize = 5;
+/// A frame is aligned with confidence when its applied motion scores at least this many
+/// robust standard deviations above unrelated motions ([`Check::null_z`]) (or [`SURE_SCORE`]):
+/// frames of another scene, where the search found its best false match, stay under 2; true
+/// motions with scores under `SURE_SCORE` reach 9 and more (`docs/tuning.md`).
+pub const MIN_NULL_Z: f64 = 4.0;
+/// A motion scoring at least this is aligned whatever its unrelated motions score (a periodic
+/// scene scores high at many shifts); an unrelated frame scores near zero.
+pub const SURE_SCORE: f64 = 0.5;
+/// The unrelated motions: the applied one shifted by this many smoothing lengths, and twice
+/// as far, in eight directions (far beyond the correlation length of smoothed gradients), but
+/// at most an eighth of the level's shorter side, and twice that (the shifted frames still
+/// overlap the reference).
+const NULL_RADIUS_SIGMAS: f64 = 16.0;
+/// The unrelated motions are scored on every `NULL_STRIDE`-th pixel of every `NULL_STRIDE`-th
+/// row (the statistic is a sum; a quarter of the pixels keeps its cost near one candidate's).
+const NULL_STRIDE: usize = 2;
+/// The least robust deviation of the unrelated motions' scores: a floor for a frame whose
+/// unrelated scores happen to coincide.
+const NULL_MIN_SD: f64 = 0.01;
 
 /// Which estimate a frame's motion is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -88,6 +107,24 @@ pub struct Check {
     /// pair with almost no pixels well exposed in both) and the estimator's own candidate
     /// stands, unverified.
     pub tiles: usize,
+    /// The applied motion's score above those of unrelated motions (it shifted 16 and 32
+    /// smoothing lengths in eight directions), in robust standard deviations of theirs
+    /// (median and 1.4826 x the median absolute deviation; the deviation at least 0.01): how
+    /// surely the frame shows the reference's scene where its motion puts it. Under
+    /// [`MIN_NULL_Z`] it does not ([`Check::aligned`]).
+    pub null_z: f64,
+}
+
+impl Check {
+    /// Whether the frame may be merged under its motion: the applied motion stands out from
+    /// unrelated motions by [`MIN_NULL_Z`] or scores at least [`SURE_SCORE`]; or the check
+    /// could not tell (under [`MIN_TILES`] tiles: a dark or mostly clipped pair, whose
+    /// estimate stands unverified, as it carries the highlights or shadows). A frame that is
+    /// not (another scene, a motion beyond the search, too little overlap) is left out of the
+    /// merge.
+    pub fn aligned(&self) -> bool {
+        self.tiles < MIN_TILES || self.null_z >= MIN_NULL_Z || self.score >= SURE_SCORE
+    }
 }
 
 /// A motion and how it was chosen.
@@ -414,6 +451,7 @@ impl Scorer {
                 None => (0, 0.0, 0, 0),
             },
         };
+        let null_z = self.null_z(&mgx, &mgy, &cands[k].1, scores[k]);
         Estimate {
             transform: cands[k].1,
             check: Check {
@@ -428,8 +466,77 @@ impl Scorer {
                 },
                 usable: usable_frac,
                 tiles: measured,
+                null_z,
             },
         }
+    }
+
+    /// [`Check::null_z`] of motion `t` (full resolution) scoring `score`, the moving frame's
+    /// gradients `(mgx, mgy)` at the scored level.
+    fn null_z(&self, mgx: &Plane<f32>, mgy: &Plane<f32>, t: &Transform, score: f64) -> f64 {
+        let (w, h) = (self.gx.width(), self.gx.height());
+        let scale = (1u64 << self.level) as f64;
+        let r = (NULL_RADIUS_SIGMAS * sigma_of(self.level)).min(w.min(h) as f64 / 8.0);
+        let (mw, mh) = (mgx.width() as f64, mgx.height() as f64);
+        let maps: Vec<[f64; 6]> = [r, 2.0 * r]
+            .iter()
+            .flat_map(|&d| {
+                (0..8).map(move |k| {
+                    let a = k as f64 * std::f64::consts::FRAC_PI_4;
+                    (d * a.cos(), d * a.sin())
+                })
+            })
+            .map(|(ox, oy)| {
+                let tl = Transform {
+                    dx: t.dx / scale + ox,
+                    dy: t.dy / scale + oy,
+                    theta_deg: t.theta_deg,
+                };
+                rigid::matrix(&tl, w, h)
+            })
+            .collect();
+        let sums: Vec<Sums> = maps
+            .par_iter()
+            .map(|m| {
+                let mut e = [0f64; 4];
+                for y in (0..h).step_by(NULL_STRIDE) {
+                    for x in (0..w).step_by(NULL_STRIDE) {
+                        let i = y * w + x;
+                        let (rx, ry) = (self.gx.data()[i] as f64, self.gy.data()[i] as f64);
+                        if !rx.is_finite() {
+                            continue;
+                        }
+                        let (xf, yf) = (x as f64, y as f64);
+                        let sx = (m[0] * xf + m[1] * yf + m[2]).round();
+                        let sy = (m[3] * xf + m[4] * yf + m[5]).round();
+                        if !(sx >= 0.0 && sy >= 0.0 && sx < mw && sy < mh) {
+                            continue;
+                        }
+                        let j = sy as usize * mgx.width() + sx as usize;
+                        let (gx, gy) = (mgx.data()[j] as f64, mgy.data()[j] as f64);
+                        if !gx.is_finite() {
+                            continue;
+                        }
+                        let (mx, my) = (m[0] * gx + m[3] * gy, m[1] * gx + m[4] * gy);
+                        e[0] += rx * mx + ry * my;
+                        e[1] += rx * rx + ry * ry;
+                        e[2] += mx * mx + my * my;
+                        e[3] += 1.0;
+                    }
+                }
+                e
+            })
+            .collect();
+        let mut v: Vec<f64> = sums.iter().map(corr).collect();
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            let n = v.len();
+            0.5 * (v[(n - 1) / 2] + v[n / 2])
+        };
+        let mid = median(&mut v);
+        let mut dev: Vec<f64> = v.iter().map(|x| (x - mid).abs()).collect();
+        let sd = (1.4826 * median(&mut dev)).max(NULL_MIN_SD);
+        (score - mid) / sd
     }
 }
 

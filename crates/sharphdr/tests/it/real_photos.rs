@@ -128,3 +128,76 @@ fn frobisher_tripod_bracket_stays_put() {
         assert!(m <= 0.3, "frame {i}: {t:?} moves {m:.2} px");
     }
 }
+
+/// A frame of another scene (frobisher's shortest frame mirrored left to right: the same
+/// statistics, none of the structure) is left out of the merge with a warning naming it, and
+/// the merge equals the two remaining frames'; with only one other frame it is an error
+/// naming both.
+#[test]
+fn a_frame_of_another_scene_is_left_out() {
+    use sharphdr::image::{CodeData, Codes};
+    let Some(d) = data() else { return };
+    let dir = d.join("brackets/frobisher_001");
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "jpg"))
+        .collect();
+    paths.sort();
+    let mirrored = |b: &mut sharphdr::Bracket| {
+        let f = &mut b.frames_mut()[0];
+        let (w, h, c) = (f.codes.width(), f.codes.height(), f.codes.n_channels());
+        let CodeData::U8(v) = f.codes.data() else {
+            panic!("frobisher is 8-bit")
+        };
+        let mut m = v.clone();
+        for y in 0..h {
+            for x in 0..w {
+                for k in 0..c {
+                    m[(y * w + x) * c + k] = v[(y * w + (w - 1 - x)) * c + k];
+                }
+            }
+        }
+        f.codes = Codes::new(w, h, c, CodeData::U8(m));
+    };
+    let mut b = io::load_bracket(&paths, None).unwrap();
+    mirrored(&mut b);
+    let short = b.frames()[0].path.clone();
+    let rec = reconstruct(b, &classic(), &mut |_| {}).unwrap();
+    assert_eq!(rec.excluded, vec![0], "{:?}", rec.alignment_checks);
+    assert!(
+        rec.warnings
+            .iter()
+            .any(|w| w.contains(&short.display().to_string()) && w.contains("left out")),
+        "{:?}",
+        rec.warnings
+    );
+    assert_eq!(rec.alignment.len(), 3);
+    // the same as merging the two other frames, against the same reference
+    let two = io::load_bracket(&paths[1..], None).unwrap();
+    let p2 = Params {
+        reference: Some(0),
+        ..classic()
+    };
+    let rec2 = reconstruct(two, &p2, &mut |_| {}).unwrap();
+    assert!(rec2.excluded.is_empty());
+    assert!(
+        rec.radiance == rec2.radiance,
+        "the merge differs from the two frames'"
+    );
+    // the untouched bracket keeps all three
+    let b = io::load_bracket(&paths, None).unwrap();
+    assert!(reconstruct(b, &classic(), &mut |_| {})
+        .unwrap()
+        .excluded
+        .is_empty());
+    // with one other frame: an error naming both
+    let mut b = io::load_bracket(&paths[..2], None).unwrap();
+    mirrored(&mut b);
+    let e = reconstruct(b, &classic(), &mut |_| {}).unwrap_err();
+    let msg = e.to_string();
+    assert!(matches!(e, sharphdr::Error::Bracket(_)), "{e:?}");
+    for p in &paths[..2] {
+        assert!(msg.contains(&p.display().to_string()), "{msg}");
+    }
+}
