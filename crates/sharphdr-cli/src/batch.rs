@@ -56,6 +56,41 @@ pub struct Args {
     /// Write 32-bit float EXR instead of half.
     #[arg(long)]
     pub float: bool,
+    /// Merge only shard K of N (1-based, `K/N`, N <= 100000): the brackets whose first
+    /// file's name (not its folder) hashes to K, so that N machines given 1/N .. N/N (a Slurm
+    /// job array, GNU parallel, a Kubernetes indexed job) merge every bracket exactly once
+    /// between them, each resumable as without it. Default: every bracket.
+    #[arg(long, value_name = "K/N", value_parser = parse_shard)]
+    pub shard: Option<Shard>,
+}
+
+/// `--shard K/N`: this run's part of the folder, K in 1..=N.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shard {
+    pub k: u32,
+    pub n: u32,
+}
+
+impl Shard {
+    /// Whether the bracket whose first file is `first` belongs to this shard: the CRC-32 of
+    /// the file's name (UTF-8, lossy) modulo N, so the split depends on neither the folder's
+    /// mount point nor the order or number of machines asking.
+    pub fn holds(&self, first: &Path) -> bool {
+        let name = first.file_name().unwrap_or_default().to_string_lossy();
+        sharphdr::io::crc32(name.as_bytes()) % self.n == self.k - 1
+    }
+}
+
+/// Parses `K/N` (1 <= K <= N <= 100000).
+fn parse_shard(s: &str) -> Result<Shard, String> {
+    let bad = || format!("{s:?}: expected K/N with 1 <= K <= N, such as 2/3");
+    let (k, n) = s.split_once('/').ok_or_else(bad)?;
+    let k: u32 = k.trim().parse().map_err(|_| bad())?;
+    let n: u32 = n.trim().parse().map_err(|_| bad())?;
+    if n == 0 || n > 100_000 || k == 0 || k > n {
+        return Err(bad());
+    }
+    Ok(Shard { k, n })
 }
 
 /// One photo found in the folder.
@@ -281,7 +316,20 @@ pub fn run(a: Args) -> Result<(), Failure> {
             a.dir.display()
         )));
     }
-    let brackets = group_photos(&photos, group, a.gap);
+    let all = group_photos(&photos, group, a.gap);
+    let found = all.len();
+    let brackets: Vec<Vec<Photo>> = match a.shard {
+        Some(sh) => all.into_iter().filter(|b| sh.holds(&b[0].path)).collect(),
+        None => all,
+    };
+    if let Some(sh) = a.shard {
+        eprintln!(
+            "batch: shard {}/{}: {} of {found} bracket(s)",
+            sh.k,
+            sh.n,
+            brackets.len()
+        );
+    }
     let est = brackets
         .iter()
         .map(|b| estimate_bytes(b))
@@ -291,7 +339,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
     let threads = rayon::current_num_threads();
     let at_once = ((max_memory / est) as usize)
         .clamp(1, threads.max(1))
-        .min(brackets.len());
+        .min(brackets.len())
+        .max(1);
     eprintln!(
         "batch: {} photo(s) in {} bracket(s); {} at once (largest bracket ~{} MiB of {} allowed)",
         photos.len(),
@@ -549,6 +598,28 @@ mod tests {
         at("in.jpg", 0);
         std::fs::remove_file(&jpg).unwrap();
         assert!(!complete(&[exr, jpg, toml], &ins));
+    }
+
+    #[test]
+    fn shards_parse_and_partition() {
+        assert_eq!(parse_shard("2/3"), Ok(Shard { k: 2, n: 3 }));
+        for bad in ["0/3", "4/3", "3", "a/3", "1/0", "-1/3", "1/3/4", ""] {
+            assert!(parse_shard(bad).is_err(), "{bad}");
+        }
+        // every name in exactly one shard, independent of the folder
+        let shards: Vec<Shard> = (1..=3).map(|k| Shard { k, n: 3 }).collect();
+        for i in 0..200 {
+            let name = format!("IMG_{i:04}.jpg");
+            let owners: Vec<u32> = shards
+                .iter()
+                .filter(|s| s.holds(Path::new(&name)))
+                .map(|s| s.k)
+                .collect();
+            assert_eq!(owners.len(), 1, "{name}: {owners:?}");
+            let elsewhere = Path::new("/mnt/node7/photos").join(&name);
+            assert!(shards[owners[0] as usize - 1].holds(&elsewhere));
+        }
+        assert!(Shard { k: 1, n: 1 }.holds(Path::new("x.jpg")));
     }
 
     #[test]

@@ -210,3 +210,73 @@ fn capture_time_orders_and_splits_brackets() {
         "{t}"
     );
 }
+
+#[test]
+fn shards_together_make_one_run_each_bracket_once() {
+    let d = tempfile::tempdir().unwrap();
+    let inp = d.path().join("in");
+    std::fs::create_dir(&inp).unwrap();
+    let times = [0.25, 1.0, 4.0];
+    let prefixes = ["a", "b", "c", "d", "e", "f", "g", "h"];
+    for p in prefixes {
+        jpeg_bracket(&inp, p, &times);
+    }
+    let all = d.path().join("all");
+    let o = batch(&inp, &all, &[]);
+    assert!(o.status.success(), "{}", text(&o));
+
+    let sharded = d.path().join("sharded");
+    let mut merged_by: Vec<Vec<String>> = Vec::new();
+    for k in 1..=3 {
+        let o = batch(&inp, &sharded, &["--shard", &format!("{k}/3")]);
+        let t = text(&o);
+        assert!(o.status.success(), "{t}");
+        // nothing the earlier shards wrote is counted (or skipped) again
+        assert!(t.contains(" 0 skipped"), "{t}");
+        merged_by.push(
+            t.lines()
+                .filter_map(|l| l.trim().strip_prefix("ok       "))
+                .map(|l| l.split_whitespace().next().unwrap().to_string())
+                .collect(),
+        );
+    }
+    let mut names: Vec<String> = merged_by.concat();
+    names.sort();
+    let expected: Vec<String> = prefixes.iter().map(|p| format!("{p}0.exr")).collect();
+    assert_eq!(names, expected, "each bracket exactly once: {merged_by:?}");
+    assert!(
+        merged_by.iter().filter(|m| !m.is_empty()).count() >= 2,
+        "8 brackets all in one shard: {merged_by:?}"
+    );
+    let listing = |dir: &Path| {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(listing(&all), listing(&sharded));
+    for p in prefixes {
+        for ext in ["exr", "jpg"] {
+            let f = format!("{p}0.{ext}");
+            assert!(
+                std::fs::read(all.join(&f)).unwrap() == std::fs::read(sharded.join(&f)).unwrap(),
+                "{f} differs between the sharded and the single run"
+            );
+        }
+    }
+    // resumable: a shard run again skips its complete brackets
+    let o = batch(&inp, &sharded, &["--shard", "2/3"]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(
+        t.contains(&format!("0 merged, {} skipped", merged_by[1].len())),
+        "{t}"
+    );
+    for bad in ["0/3", "4/3", "2", "x/3", "1/0"] {
+        let o = batch(&inp, &sharded, &["--shard", bad]);
+        assert_eq!(o.status.code(), Some(2), "--shard {bad}: {}", text(&o));
+        assert!(text(&o).contains("K/N"), "{}", text(&o));
+    }
+}
