@@ -456,20 +456,7 @@ pub fn run(a: Args) -> Result<(), Failure> {
     rep.record("decode", decode_ms);
     let frames_x = crate::extras::frame_infos(&bracket);
 
-    let frames_info: Vec<serde_json::Value> = bracket
-        .frames()
-        .iter()
-        .map(|f| {
-            serde_json::json!({
-                "file": f.path.display().to_string(),
-                "index": f.index,
-                "time": f.time.0,
-                "exposure": f.exposure,
-                "time_source": f.time_source,
-                "bit_depth": f.bit_depth,
-            })
-        })
-        .collect();
+    let frames_info = sharphdr::report::frames(&bracket);
     // a kernel must be smaller than the image; unused (not checked) without deblurring
     let side = bracket.width().min(bracket.height());
     if settings.stages.deblur && kernel_size >= side {
@@ -649,49 +636,16 @@ pub fn run(a: Args) -> Result<(), Failure> {
             "total".into(),
             (t_start.elapsed().as_secs_f64() * 1e3).into(),
         );
-        let report = serde_json::json!({
-            "software": format!("sharphdr {}", env!("CARGO_PKG_VERSION")),
-            "output": a.output.display().to_string(),
-            "reference": rec.reference,
-            "frames": frames_info,
-            "alignment": rec.alignment,
-            // per frame: which candidate motion won and against what (null: the reference,
-            // given motions, no alignment)
-            "alignment_checks": rec.alignment_checks.iter().enumerate().map(|(i, c)| c.map(|c| {
-                let chained = settings.align.chain_short && i + 1 < rec.reference;
-                serde_json::json!({
-                    "candidate": c.candidate.name(),
-                    "against": if chained { i + 1 } else { rec.reference },
-                    "score": c.score,
-                    "identity_score": c.identity_score,
-                    "z": c.z,
-                    "confidence": c.confidence,
-                    "usable": c.usable,
-                    "tiles": c.tiles,
-                    "verified": c.tiles >= sharphdr::align::verify::MIN_TILES,
-                })
-            })).collect::<Vec<_>>(),
-            "milliseconds": stages,
-            "warnings": rec.warnings,
-            "deblur": if !settings.stages.deblur { serde_json::Value::Null } else {
-                serde_json::json!({
-                    "method": format!("{:?}", settings.deblur.method).to_lowercase(),
-                    // given kernels keep their own size
-                    "kernel_size": if a.kernels_in.is_some() {
-                        rec.kernels.iter().map(|k| k.size()).max().unwrap_or(kernel_size)
-                    } else {
-                        kernel_size
-                    },
-                    "iterations": rec.iterations,
-                    "low_frequency_change_stops": rec.deblur_check.map(|c| c.0),
-                    "rejected": rec.deblur_check.map(|c| c.1),
-                    "response_change_stops": rec.response_change,
-                    "crop_low_frequency_change_stops": rec.crop_low_frequency_change,
-                    "kernel_centroids": rec.kernels.iter().map(|k| k.centroid()).collect::<Vec<_>>(),
-                    "kernels_in": a.kernels_in.as_ref().map(|p| p.display().to_string()),
-                })
+        let report = sharphdr::report::report(
+            frames_info,
+            &rec,
+            &params,
+            sharphdr::report::Context {
+                output: Some(&a.output),
+                kernels_in: a.kernels_in.as_deref(),
+                milliseconds: stages,
             },
-        });
+        );
         let text = serde_json::to_string_pretty(&report).context("serialising the report")?;
         write_text(p, &text)?;
     }

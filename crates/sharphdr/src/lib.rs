@@ -99,6 +99,7 @@ pub mod merge;
 pub mod pipeline;
 pub mod preset;
 pub mod progress;
+pub mod report;
 pub mod response;
 pub mod score;
 pub mod synth;
