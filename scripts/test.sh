@@ -30,3 +30,19 @@ command -v chromium >/dev/null || { apt-get update -qq && apt-get install -y -qq
 cargo test --workspace --all-targets
 # the library's documentation examples (--all-targets leaves doctests out)
 cargo test --doc -p sharphdr
+# The Python package (python/): built by pip through maturin into a virtual environment under
+# target/, in the test profile (the artefacts `cargo test` just built are reused), then its
+# tests, which compare it with the command line built above.
+if command -v python3 >/dev/null; then
+  VENV=target/pyvenv
+  [ -x "$VENV/bin/python" ] || python3 -m venv "$VENV"
+  "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check "maturin>=1.7,<2" pytest numpy
+  MATURIN_PEP517_ARGS="--profile test" \
+    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation ./python
+  SHARPHDR_CLI="$PWD/target/debug/sharphdr" "$VENV/bin/python" -m pytest -q python/tests
+elif [ "${SHARPHDR_REQUIRE_DATA:-0}" = 1 ]; then
+  echo "error: python3 is needed for the Python package's tests" >&2
+  exit 1
+else
+  echo "warning: no python3; the Python package's tests are skipped" >&2
+fi
