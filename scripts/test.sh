@@ -31,13 +31,15 @@ cargo test --workspace --all-targets
 # the library's documentation examples (--all-targets leaves doctests out)
 cargo test --doc -p sharphdr
 # The Python package (python/): built by pip through maturin into a virtual environment under
-# target/, in the test profile (the artefacts `cargo test` just built are reused), then its
-# tests, which compare it with the command line built above.
+# target/, in the dev profile (dependencies optimised, as `cargo test` builds them; a release
+# build would take minutes more), then its tests, which compare it with the command line
+# built above. `pip install ./python` alone builds in release.
 if command -v python3 >/dev/null; then
   VENV=target/pyvenv
   [ -x "$VENV/bin/python" ] || python3 -m venv "$VENV"
   "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check "maturin>=1.7,<2" pytest numpy
-  MATURIN_PEP517_ARGS="--profile test" \
+  # (the build backend runs the environment's `maturin` from PATH)
+  PATH="$PWD/$VENV/bin:$PATH" MATURIN_PEP517_ARGS="--profile dev" \
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check --no-build-isolation ./python
   SHARPHDR_CLI="$PWD/target/debug/sharphdr" "$VENV/bin/python" -m pytest -q python/tests
 elif [ "${SHARPHDR_REQUIRE_DATA:-0}" = 1 ]; then

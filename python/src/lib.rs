@@ -232,7 +232,16 @@ fn image_of(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<Image> {
     let ro = f.readonly();
     let v = ro.as_slice()?;
     let planes = (0..nc)
-        .map(|c| Plane::from_vec(w, h, v.iter().skip(c).step_by(nc).copied().collect()))
+        .map(|c| {
+            let mut p = vec![0f32; w * h];
+            p.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+                let src = &v[y * w * nc..(y + 1) * w * nc];
+                for (x, o) in row.iter_mut().enumerate() {
+                    *o = src[x * nc + c];
+                }
+            });
+            Plane::from_vec(w, h, p)
+        })
         .collect();
     Ok(Image::from_planes(planes))
 }
