@@ -467,6 +467,8 @@ pub fn run(a: Args) -> Result<(), Failure> {
                 "exposure": f.exposure,
                 "time_source": f.time_source,
                 "bit_depth": f.bit_depth,
+                // the EXIF orientation the frame was turned upright by (1: none)
+                "orientation": f.orientation(),
             })
         })
         .collect();

@@ -51,6 +51,11 @@ pub struct Args {
     /// Frame format: png, or jpg (quality 95, with EXIF ExposureTime, FNumber 8, ISO 100).
     #[arg(long, default_value = "png")]
     pub format: String,
+    /// EXIF orientation of the frames (1 to 8; needs --format jpg): each frame is stored
+    /// turned as a camera held that way stores it (6: a phone's portrait, the rows sideways)
+    /// and tagged, so that it shows upright; gt.exr stays upright.
+    #[arg(long, default_value_t = 1)]
+    pub orientation: u16,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -169,6 +174,18 @@ fn render(args: Args) -> Result<(), Failure> {
             )))
         }
     };
+    if !sharphdr::io::orient::is_valid(args.orientation) {
+        return Err(usage(format!(
+            "--orientation {}: expected an EXIF orientation from 1 to 8",
+            args.orientation
+        )));
+    }
+    if args.orientation != 1 && ext != "jpg" {
+        return Err(usage(format!(
+            "--orientation {} needs EXIF: expected --format jpg",
+            args.orientation
+        )));
+    }
     let curve = parse_curve(&args.curve, &args.dorf_dir)?;
     let motion = parse_list(&args.motion, "motion")?;
     if motion.len() != 2 {
@@ -235,7 +252,14 @@ fn render(args: Args) -> Result<(), Failure> {
     std::fs::create_dir_all(out).map_err(|e| sharphdr::Error::io(out, e))?;
     for (i, fr) in sim.frames.iter().enumerate() {
         let name = format!("frame{i}.{ext}");
-        synth::write_frame(&out.join(&name), sim.width, sim.height, &fr.rgb, fr.time)?;
+        synth::write_frame_oriented(
+            &out.join(&name),
+            sim.width,
+            sim.height,
+            &fr.rgb,
+            fr.time,
+            args.orientation,
+        )?;
         sim.truth.frames[i].file = name;
     }
     io::write_radiance(

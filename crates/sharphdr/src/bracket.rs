@@ -31,6 +31,10 @@ pub struct ExifInfo {
     pub exposure_time: Option<f64>,
     pub f_number: Option<f64>,
     pub iso: Option<f64>,
+    /// EXIF Orientation (1 to 8, see [`crate::io::orient`]) where present and valid: the
+    /// loader turned the frame's pixels upright by it (`codes` are upright).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub orientation: Option<u16>,
 }
 
 /// One decoded photograph.
@@ -59,6 +63,12 @@ pub struct Frame {
 }
 
 impl Frame {
+    /// The EXIF orientation the loader applied to this frame's pixels (1 to 8; 1 when the
+    /// file had none, or the frame was made in memory).
+    pub fn orientation(&self) -> u16 {
+        self.exif.as_ref().and_then(|e| e.orientation).unwrap_or(1)
+    }
+
     /// A frame made in memory rather than read from a file (a simulation's, a camera SDK's):
     /// `codes` exposed for `time` (given by the caller, the relative exposure too), no EXIF;
     /// `name` stands for the path in messages, `index` is its place in the caller's list.
@@ -110,10 +120,20 @@ impl Bracket {
         );
         for f in &frames[1..] {
             if f.codes.width() != w || f.codes.height() != h {
+                // sizes are compared upright: say so where an EXIF orientation turned one
+                let turned = if f.orientation() != 1 || f0.orientation() != 1 {
+                    format!(
+                        " (sizes after EXIF orientation {} and {})",
+                        f.orientation(),
+                        f0.orientation()
+                    )
+                } else {
+                    String::new()
+                };
                 return Err(Error::input(
                     &f.path,
                     format!(
-                        "frame is {}x{}, expected {}x{} like {}",
+                        "frame is {}x{}, expected {}x{} like {}{turned}",
                         f.codes.width(),
                         f.codes.height(),
                         w,

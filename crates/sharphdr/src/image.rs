@@ -266,6 +266,10 @@ impl Codes {
     pub fn data(&self) -> &CodeData {
         &self.data
     }
+    /// The stored samples, taken out (no copy).
+    pub fn into_data(self) -> CodeData {
+        self.data
+    }
     /// Bytes held by the samples.
     pub fn bytes(&self) -> usize {
         match &self.data {

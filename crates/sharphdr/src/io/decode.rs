@@ -4,7 +4,9 @@
 //! extension), its EXIF parsed from the same bytes, and its pixels decoded by the `image`
 //! crate straight into an interleaved buffer that the frame then keeps as its [`Codes`] (8-bit:
 //! the decoder's buffer itself, no copy; 16-bit: one conversion to `u16`). Alpha is dropped
-//! (grey + alpha gives grey). EXIF orientation is ignored: the frames of a bracket share it.
+//! (grey + alpha gives grey). The EXIF orientation is applied right after decoding
+//! ([`crate::io::orient`]): frames are upright, each by its own tag, before their sizes are
+//! compared.
 //! Size limits ([`Limits`]) are checked from the header, before the pixel buffer exists.
 use crate::bracket::{Bracket, Frame, Seconds, TimeSource};
 use crate::error::{Error, Result};
@@ -220,9 +222,29 @@ pub fn probe(path: &Path, limits: &Limits) -> Result<Header> {
 }
 
 /// Decodes a JPEG, PNG or TIFF held in `bytes` into [`Codes`]: the decoder's 8- or 16-bit
-/// samples, interleaved, alpha dropped. The size limits are checked from the header, before
-/// the pixel buffer is allocated. `path` is only used in messages.
+/// samples, interleaved, alpha dropped, turned upright by the file's EXIF orientation (the
+/// quarter turns hold one more frame buffer while turning). The size limits are checked
+/// from the header, before the pixel buffer is allocated. `path` is only used in messages.
 pub fn decode_compact(path: &Path, bytes: &[u8], limits: &Limits) -> Result<Codes> {
+    let codes = decode_stored(path, bytes, limits)?;
+    Ok(crate::io::orient::orient_codes(
+        codes,
+        orientation_of(bytes),
+    ))
+}
+
+/// The EXIF orientation of a file's bytes: 1 without EXIF, with unreadable EXIF, or with an
+/// invalid value (as [`crate::io::parse_exif`] reads it, so the frame's report agrees).
+pub fn orientation_of(bytes: &[u8]) -> u16 {
+    parse_exif(bytes)
+        .ok()
+        .flatten()
+        .and_then(|r| r.info.orientation)
+        .unwrap_or(1)
+}
+
+/// [`decode_compact`] without the orientation: the pixels as stored.
+fn decode_stored(path: &Path, bytes: &[u8], limits: &Limits) -> Result<Codes> {
     let fmt = sniff(path, bytes)?;
     if fmt == Format::Jpeg && !jpeg_is_complete(bytes) {
         return Err(Error::input(

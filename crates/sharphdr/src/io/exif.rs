@@ -1,4 +1,4 @@
-//! EXIF: exposure time, aperture, ISO, camera and lens, from JPEG (APP1), TIFF (IFD0 and the
+//! EXIF: exposure time, aperture, ISO, camera and lens, orientation, from JPEG (APP1), TIFF (IFD0 and the
 //! Exif IFD) and PNG (`eXIf` chunk), read with `kamadak-exif`.
 use crate::bracket::{ExifInfo, Seconds, TimeSource};
 
@@ -163,6 +163,11 @@ fn record_from(exif: &exif::Exif) -> ExifRecord {
         },
         f_number: positive(exif, Tag::FNumber),
         iso: positive(exif, Tag::PhotographicSensitivity).or_else(|| positive(exif, Tag::ISOSpeed)),
+        orientation: field(exif, Tag::Orientation)
+            .and_then(number)
+            .and_then(|v| v.ok())
+            .filter(|v| v.fract() == 0.0 && crate::io::orient::is_valid(*v as u16))
+            .map(|v| v as u16),
     };
     ExifRecord { info, time }
 }

@@ -4,6 +4,7 @@
 pub mod crc;
 pub mod decode;
 pub mod exif;
+pub mod orient;
 pub mod read;
 pub mod times;
 pub mod write;

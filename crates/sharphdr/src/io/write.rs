@@ -560,8 +560,9 @@ pub fn write_ldr(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result
 }
 
 /// A minimal EXIF APP1 segment (little-endian TIFF): ExposureTime `t` seconds, FNumber 8,
-/// ISO 100, so that readers find the exposure without `--times`.
-fn exif_app1(t: f64) -> Vec<u8> {
+/// ISO 100, so that readers find the exposure without `--times`; and, unless 1, the
+/// Orientation tag `orientation`.
+fn exif_app1(t: f64, orientation: u16) -> Vec<u8> {
     let (num, den): (u32, u32) = if t < 1.0 && ((1.0 / t) - (1.0 / t).round()).abs() < 1e-9 / t {
         (1, (1.0 / t).round() as u32)
     } else {
@@ -570,21 +571,34 @@ fn exif_app1(t: f64) -> Vec<u8> {
             1_000_000,
         )
     };
-    let mut tiff: Vec<u8> = Vec::with_capacity(84);
+    let mut tiff: Vec<u8> = Vec::with_capacity(96);
     let u16le = |v: &mut Vec<u8>, x: u16| v.extend_from_slice(&x.to_le_bytes());
     let u32le = |v: &mut Vec<u8>, x: u32| v.extend_from_slice(&x.to_le_bytes());
     tiff.extend_from_slice(b"II*\0");
     u32le(&mut tiff, 8);
-    // IFD0 at 8: one entry, the Exif IFD pointer
-    u16le(&mut tiff, 1);
+    // IFD0 at 8: the Orientation (where not 1), the Exif IFD pointer
+    let ifd0: u32 = if orientation == 1 { 1 } else { 2 };
+    let exif_ifd = 8 + 2 + 12 * ifd0 + 4;
+    u16le(&mut tiff, ifd0 as u16);
+    if orientation != 1 {
+        u16le(&mut tiff, 0x0112);
+        u16le(&mut tiff, 3); // SHORT, in the value field
+        u32le(&mut tiff, 1);
+        u32le(&mut tiff, orientation as u32);
+    }
     u16le(&mut tiff, 0x8769);
     u16le(&mut tiff, 4); // LONG
     u32le(&mut tiff, 1);
-    u32le(&mut tiff, 26);
+    u32le(&mut tiff, exif_ifd);
     u32le(&mut tiff, 0);
-    // Exif IFD at 26: three entries, then the two rationals at 68 and 76
+    // the Exif IFD: three entries, then the two rationals after it
+    let rationals = exif_ifd + 2 + 12 * 3 + 4;
     u16le(&mut tiff, 3);
-    for (tag, typ, val) in [(0x829A, 5u16, 68u32), (0x829D, 5, 76), (0x8827, 3, 100)] {
+    for (tag, typ, val) in [
+        (0x829A, 5u16, rationals),
+        (0x829D, 5, rationals + 8),
+        (0x8827, 3, 100),
+    ] {
         u16le(&mut tiff, tag);
         u16le(&mut tiff, typ);
         u32le(&mut tiff, 1);
@@ -606,6 +620,21 @@ fn exif_app1(t: f64) -> Vec<u8> {
 /// `.jpg`/`.jpeg` (quality 95, with an EXIF block holding the exposure time `time` seconds,
 /// FNumber 8 and ISO 100).
 pub fn write_frame(path: &Path, width: usize, height: usize, rgb: &[u8], time: f64) -> Result<()> {
+    write_frame_oriented(path, width, height, rgb, time, 1)
+}
+
+/// [`write_frame`] of an upright frame stored as a camera held on its side stores it: the
+/// pixels turned by the inverse of EXIF orientation `orientation` (1 to 8, see
+/// [`crate::io::orient`]) and tagged with it, so that readers applying the tag see `rgb`
+/// upright. The tag needs EXIF: other than 1 only for `.jpg`/`.jpeg`.
+pub fn write_frame_oriented(
+    path: &Path,
+    width: usize,
+    height: usize,
+    rgb: &[u8],
+    time: f64,
+    orientation: u16,
+) -> Result<()> {
     use image::ImageEncoder;
     let ext = path
         .extension()
@@ -618,6 +647,30 @@ pub fn write_frame(path: &Path, width: usize, height: usize, rgb: &[u8], time: f
             rgb.len()
         )));
     }
+    if !crate::io::orient::is_valid(orientation) {
+        return Err(Error::InvalidParameter(format!(
+            "orientation {orientation}: expected an EXIF orientation from 1 to 8"
+        )));
+    }
+    if orientation != 1 && ext == "png" {
+        return Err(Error::InvalidParameter(format!(
+            "{}: an orientation other than 1 needs EXIF; expected a .jpg frame",
+            path.display()
+        )));
+    }
+    let inv = crate::io::orient::inverse(orientation);
+    let stored;
+    let rgb = if inv == 1 {
+        rgb
+    } else {
+        stored = crate::io::orient::orient_samples(rgb.to_vec(), width, height, 3, inv);
+        &stored[..]
+    };
+    let (width, height) = if crate::io::orient::swaps_sides(inv) {
+        (height, width)
+    } else {
+        (width, height)
+    };
     let mut buf: Vec<u8> = Vec::new();
     let res = match ext.as_str() {
         "png" => image::codecs::png::PngEncoder::new_with_quality(
@@ -647,7 +700,7 @@ pub fn write_frame(path: &Path, width: usize, height: usize, rgb: &[u8], time: f
     };
     res.map_err(|e| Error::io(path, std::io::Error::other(e.to_string())))?;
     if ext != "png" && buf.len() > 2 {
-        let app1 = exif_app1(time);
+        let app1 = exif_app1(time, orientation);
         buf.splice(2..2, app1);
     }
     crate::io::atomic_write(path, |tmp| {

@@ -27,7 +27,7 @@ mod kernels;
 mod truth;
 mod warp;
 
-pub use crate::io::write::write_frame;
+pub use crate::io::write::{write_frame, write_frame_oriented};
 pub use curve::{np_interp, Curve, CurveKind};
 pub use kernels::{
     centre_kernel, delta_kernel, kernel_centroid, load_kernel, normalise_kernel, shake_kernel,

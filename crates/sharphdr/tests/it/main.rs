@@ -9,6 +9,7 @@ mod align;
 mod deblur;
 mod fuzz_regressions;
 mod io;
+mod orientation;
 mod real_photos;
 mod response_merge;
 mod synth_score;
