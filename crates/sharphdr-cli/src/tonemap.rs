@@ -6,14 +6,17 @@
 //! and prints a warning instead.
 use crate::progress::Reporter;
 use crate::{usage, Failure};
-use sharphdr::tonemap::{self, Encoding, LocalParams, Operator, ReinhardParams};
+use sharphdr::tonemap::{self, Encoding, LocalParams, Operator, PhotoParams, ReinhardParams};
 use std::path::{Path, PathBuf};
 
 /// Which operator `--operator` picks.
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum OperatorKind {
-    /// Durand & Dorsey (2002) bilateral base/detail split: keeps detail in high-contrast
-    /// scenes (the default).
+    /// A photographic local operator (the default, as the merge's preview): bilateral
+    /// base/detail split, the base compressed and placed for normal mid-tones, a highlight
+    /// shoulder that keeps the lamps' and windows' detail, hue kept, saturation not raised.
+    Photographic,
+    /// Durand & Dorsey (2002) bilateral base/detail split, the base's top at white.
     Local,
     /// Reinhard et al. (2002) global curve with a white point.
     Reinhard,
@@ -36,7 +39,7 @@ pub struct Args {
     #[arg(short, long)]
     pub output: PathBuf,
     /// Tone-mapping operator.
-    #[arg(long, value_enum, default_value_t = OperatorKind::Local)]
+    #[arg(long, value_enum, default_value_t = OperatorKind::Photographic)]
     pub operator: OperatorKind,
     /// Exposure compensation in stops (EV), applied by either operator. Default 0; any value.
     #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
@@ -61,23 +64,26 @@ pub struct Args {
     /// Reinhard: percentile of luminance that maps to white. Range (0, 100]; default 99.5.
     #[arg(long = "white-percentile", default_value_t = 99.5)]
     pub white_percentile: f64,
-    /// Local: contrast left to the base layer, in stops. Range (0, 20]; default 5.
-    #[arg(long, default_value_t = 5.0)]
-    pub contrast: f64,
-    /// Local: gain on the detail layer. Range [0, 4]; default 1.2.
-    #[arg(long, default_value_t = 1.2)]
-    pub detail: f64,
-    /// Local: colour saturation exponent. Range [0, 2]; default 1.
-    #[arg(long, default_value_t = 1.0)]
-    pub saturation: f64,
-    /// Local: spatial sigma of the bilateral filter, as a fraction of the larger image side.
-    /// Range (0, 0.5]; default 0.02.
+    /// Photographic and local: contrast left to the base layer, in stops. Range (0, 20];
+    /// default 6.5 (photographic), 5 (local).
+    #[arg(long)]
+    pub contrast: Option<f64>,
+    /// Photographic and local: gain on the detail layer. Range [0, 4]; default 1
+    /// (photographic), 1.2 (local).
+    #[arg(long)]
+    pub detail: Option<f64>,
+    /// Photographic and local: colour saturation exponent. Range [0, 2]; default: from the
+    /// compression (photographic), 1 (local).
+    #[arg(long)]
+    pub saturation: Option<f64>,
+    /// Photographic and local: spatial sigma of the bilateral filter, as a fraction of the
+    /// larger image side. Range (0, 0.5]; default 0.02.
     #[arg(long = "sigma-spatial", default_value_t = 0.02)]
     pub sigma_spatial: f64,
-    /// Local: range sigma of the bilateral filter, in log10 luminance. Range (0, 5]; default
-    /// 0.4.
-    #[arg(long = "sigma-range", default_value_t = 0.4)]
-    pub sigma_range: f64,
+    /// Photographic and local: range sigma of the bilateral filter, in log10 luminance.
+    /// Range (0, 5]; default 0.39 (photographic, 1.3 stops), 0.4 (local).
+    #[arg(long = "sigma-range")]
+    pub sigma_range: Option<f64>,
     /// No progress bars and no warnings on stderr.
     #[arg(short, long)]
     pub quiet: bool,
@@ -132,19 +138,49 @@ impl Args {
                 })
             }
             OperatorKind::Local => {
-                in_range("contrast", self.contrast, 0.0, 20.0, true)?;
-                in_range("detail", self.detail, 0.0, 4.0, false)?;
-                in_range("saturation", self.saturation, 0.0, 2.0, false)?;
+                let d = LocalParams::default();
+                let contrast = self.contrast.unwrap_or(d.base_contrast_stops);
+                let detail = self.detail.unwrap_or(d.detail);
+                let saturation = self.saturation.unwrap_or(d.saturation);
+                let sigma_range = self.sigma_range.unwrap_or(d.sigma_range);
+                in_range("contrast", contrast, 0.0, 20.0, true)?;
+                in_range("detail", detail, 0.0, 4.0, false)?;
+                in_range("saturation", saturation, 0.0, 2.0, false)?;
                 in_range("sigma-spatial", self.sigma_spatial, 0.0, 0.5, true)?;
-                in_range("sigma-range", self.sigma_range, 0.0, 5.0, true)?;
+                in_range("sigma-range", sigma_range, 0.0, 5.0, true)?;
                 Operator::Local(LocalParams {
-                    base_contrast_stops: self.contrast,
-                    detail: self.detail,
+                    base_contrast_stops: contrast,
+                    detail,
+                    saturation,
+                    sigma_spatial: self.sigma_spatial,
+                    sigma_range,
+                    exposure_stops: self.exposure,
+                    ..d
+                })
+            }
+            OperatorKind::Photographic => {
+                let d = PhotoParams::default();
+                let contrast = self.contrast.unwrap_or(d.base_contrast_stops);
+                let detail = self.detail.unwrap_or(d.detail);
+                in_range("contrast", contrast, 0.0, 20.0, true)?;
+                in_range("detail", detail, 0.0, 4.0, false)?;
+                if let Some(s) = self.saturation {
+                    in_range("saturation", s, 0.0, 2.0, false)?;
+                }
+                in_range("sigma-spatial", self.sigma_spatial, 0.0, 0.5, true)?;
+                let stops_per_log10 = std::f64::consts::LOG2_10;
+                let sigma_range = self
+                    .sigma_range
+                    .unwrap_or(d.sigma_range_stops / stops_per_log10);
+                in_range("sigma-range", sigma_range, 0.0, 5.0, true)?;
+                Operator::Photographic(PhotoParams {
+                    base_contrast_stops: contrast,
+                    detail,
                     saturation: self.saturation,
                     sigma_spatial: self.sigma_spatial,
-                    sigma_range: self.sigma_range,
+                    sigma_range_stops: sigma_range * stops_per_log10,
                     exposure_stops: self.exposure,
-                    ..LocalParams::default()
+                    ..d
                 })
             }
         })

@@ -10,6 +10,7 @@
 //!   response-static5 [DEV]    curve and radiance errors on the dev brackets (env LAMBDAS)
 //!   response-big CASE         recover and merge timings of a big case
 //!   tonemap-look [DEV] OUT    global and local tone maps of the dev scenes side by side
+//!   tonemap-speed [EXR]       the default preview's time on 24 MP, per thread count
 //! ```
 //!
 //! `CASE` is a folder such as `bench.py build big`'s `stilllife-2000x1500-shake5`; `DEV` the
@@ -50,6 +51,7 @@ fn main() {
             2 => tonemap::look_at_eval_scenes(&dev(9), &need(1)),
             _ => tonemap::look_at_eval_scenes(&dev(1), &need(2)),
         },
+        Some("tonemap-speed") => tonemap::preview_speed(arg(1).as_deref()),
         _ => usage("unknown subcommand"),
     }
 }
