@@ -139,8 +139,14 @@ fn exposure_gamma_and_operator_controls_act() {
 }
 
 #[test]
-fn local_operator_is_the_default_and_keeps_window_texture() {
+fn photographic_operator_is_the_default_and_keeps_window_texture() {
     let img = scene(96, 48);
+    assert_eq!(
+        Operator::default(),
+        Operator::Photographic(tonemap::PhotoParams::default())
+    );
+    // the window in the photographic operator's highlight shoulder: its 1.5x texture about
+    // 25 green codes (the local operator's ~35)
     let local = tonemap::encode_u8(&Operator::default().apply(&img), Encoding::Srgb);
     assert_eq!(local, tonemap::preview(&img));
     let global = tonemap::encode_u8(
