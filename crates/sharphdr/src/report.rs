@@ -23,6 +23,8 @@ pub fn frames(bracket: &Bracket) -> Vec<Value> {
                 "exposure": f.exposure,
                 "time_source": f.time_source,
                 "bit_depth": f.bit_depth,
+                // the EXIF orientation the frame was turned upright by (1: none)
+                "orientation": f.orientation(),
             })
         })
         .collect()
