@@ -157,8 +157,8 @@ fn mixed_orientations_are_turned_before_the_size_check() {
         assert_eq!((b.width(), b.height()), (W, H));
         let o: Vec<u16> = b.frames().iter().map(|f| f.orientation()).collect();
         assert_eq!(o, [6, 1, 8]);
-        for i in 0..3 {
-            assert!(mean_abs(&codes_u8(&b, i), &upright(TIMES[i])) < 2.0);
+        for (i, &t) in TIMES.iter().enumerate().take(3) {
+            assert!(mean_abs(&codes_u8(&b, i), &upright(t)) < 2.0);
         }
     }
     // a frame whose stored size matches but whose upright size does not
