@@ -255,6 +255,32 @@ fn gradients(g: &Plane<f32>, usable: &Plane<f32>) -> (Plane<f32>, Plane<f32>) {
     (gx, gy)
 }
 
+/// The moving frame's gradient `(mgx, mgy)` at the nearest pixel to where map `m` takes
+/// reference pixel `(x, y)`, turned into the reference's axes; `None` outside the frame or
+/// where it is not measured.
+#[inline]
+fn sample(
+    mgx: &Plane<f32>,
+    mgy: &Plane<f32>,
+    m: &[f64; 6],
+    x: usize,
+    y: usize,
+) -> Option<(f64, f64)> {
+    let (xf, yf) = (x as f64, y as f64);
+    let sx = (m[0] * xf + m[1] * yf + m[2]).round();
+    let sy = (m[3] * xf + m[4] * yf + m[5]).round();
+    if !(sx >= 0.0 && sy >= 0.0 && sx < mgx.width() as f64 && sy < mgx.height() as f64) {
+        return None;
+    }
+    let j = sy as usize * mgx.width() + sx as usize;
+    let (gx, gy) = (mgx.data()[j] as f64, mgy.data()[j] as f64);
+    if !gx.is_finite() {
+        return None;
+    }
+    // the reference-axes gradient is A^T g, A = [[m0, m1], [m3, m4]]
+    Some((m[0] * gx + m[3] * gy, m[1] * gx + m[4] * gy))
+}
+
 /// The reference side of the check, prepared once: the scored level's index and the
 /// reference's gradients there.
 pub(crate) struct Scorer {
@@ -312,7 +338,6 @@ impl Scorer {
         // noise, by an amount that depends on the candidate's fractional shift, favouring any
         // sub-pixel motion over the identity), turned into the reference's axes
         let (mgx, mgy) = gradients(&g, &usable);
-        let (mw, mh) = (mgx.width() as f64, mgx.height() as f64);
         let maps: Vec<[f64; 6]> = cands
             .iter()
             .map(|(_, t)| {
@@ -324,21 +349,6 @@ impl Scorer {
                 rigid::matrix(&tl, w, h)
             })
             .collect();
-        let sample = |m: &[f64; 6], x: usize, y: usize| -> Option<(f64, f64)> {
-            let (xf, yf) = (x as f64, y as f64);
-            let sx = (m[0] * xf + m[1] * yf + m[2]).round();
-            let sy = (m[3] * xf + m[4] * yf + m[5]).round();
-            if !(sx >= 0.0 && sy >= 0.0 && sx < mw && sy < mh) {
-                return None;
-            }
-            let j = sy as usize * mgx.width() + sx as usize;
-            let (gx, gy) = (mgx.data()[j] as f64, mgy.data()[j] as f64);
-            if !gx.is_finite() {
-                return None;
-            }
-            // the reference-axes gradient is A^T g, A = [[m0, m1], [m3, m4]]
-            Some((m[0] * gx + m[3] * gy, m[1] * gx + m[4] * gy))
-        };
         // per candidate, per tile sums over the pixels every candidate and the reference
         // measure (tile rows in parallel, each summed in order)
         let (tw, th) = (w.div_ceil(TILE), h.div_ceil(TILE));
@@ -357,7 +367,7 @@ impl Scorer {
                             continue;
                         }
                         for (v, m) in vals.iter_mut().zip(&maps) {
-                            match sample(m, x, y) {
+                            match sample(&mgx, &mgy, m, x, y) {
                                 Some(g) => *v = g,
                                 None => continue 'pixel,
                             }
@@ -477,7 +487,6 @@ impl Scorer {
         let (w, h) = (self.gx.width(), self.gx.height());
         let scale = (1u64 << self.level) as f64;
         let r = (NULL_RADIUS_SIGMAS * sigma_of(self.level)).min(w.min(h) as f64 / 8.0);
-        let (mw, mh) = (mgx.width() as f64, mgx.height() as f64);
         let maps: Vec<[f64; 6]> = [r, 2.0 * r]
             .iter()
             .flat_map(|&d| {
@@ -506,18 +515,9 @@ impl Scorer {
                         if !rx.is_finite() {
                             continue;
                         }
-                        let (xf, yf) = (x as f64, y as f64);
-                        let sx = (m[0] * xf + m[1] * yf + m[2]).round();
-                        let sy = (m[3] * xf + m[4] * yf + m[5]).round();
-                        if !(sx >= 0.0 && sy >= 0.0 && sx < mw && sy < mh) {
+                        let Some((mx, my)) = sample(mgx, mgy, m, x, y) else {
                             continue;
-                        }
-                        let j = sy as usize * mgx.width() + sx as usize;
-                        let (gx, gy) = (mgx.data()[j] as f64, mgy.data()[j] as f64);
-                        if !gx.is_finite() {
-                            continue;
-                        }
-                        let (mx, my) = (m[0] * gx + m[3] * gy, m[1] * gx + m[4] * gy);
+                        };
                         e[0] += rx * mx + ry * my;
                         e[1] += rx * rx + ry * ry;
                         e[2] += mx * mx + my * my;

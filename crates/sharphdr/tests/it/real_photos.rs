@@ -109,17 +109,22 @@ fn memorial_registered_frames_stay_put() {
     }
 }
 
-/// A tripod bracket (JPEG, EXIF times): at most 0.3 px of motion at the corners.
-#[test]
-fn frobisher_tripod_bracket_stays_put() {
-    let Some(d) = data() else { return };
-    let dir = d.join("brackets/frobisher_001");
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
+/// The frobisher tripod bracket's frames (JPEG, EXIF times), by name.
+fn frobisher(d: &Path) -> Vec<PathBuf> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(d.join("brackets/frobisher_001"))
         .unwrap()
         .map(|e| e.unwrap().path())
         .filter(|p| p.extension().is_some_and(|e| e == "jpg"))
         .collect();
     paths.sort();
+    paths
+}
+
+/// A tripod bracket (JPEG, EXIF times): at most 0.3 px of motion at the corners.
+#[test]
+fn frobisher_tripod_bracket_stays_put() {
+    let Some(d) = data() else { return };
+    let paths = frobisher(&d);
     let b = io::load_bracket(&paths, None).unwrap();
     let (w, h) = (b.width(), b.height());
     let rec = reconstruct(b, &classic(), &mut |_| {}).unwrap();
@@ -137,13 +142,7 @@ fn frobisher_tripod_bracket_stays_put() {
 fn a_frame_of_another_scene_is_left_out() {
     use sharphdr::image::{CodeData, Codes};
     let Some(d) = data() else { return };
-    let dir = d.join("brackets/frobisher_001");
-    let mut paths: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "jpg"))
-        .collect();
-    paths.sort();
+    let paths = frobisher(&d);
     let mirrored = |b: &mut sharphdr::Bracket| {
         let f = &mut b.frames_mut()[0];
         let (w, h, c) = (f.codes.width(), f.codes.height(), f.codes.n_channels());
