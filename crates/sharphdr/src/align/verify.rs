@@ -43,8 +43,8 @@ pub const MIN_Z: f64 = 2.0;
 const FILL_RUN: usize = 5;
 /// A frame is aligned with confidence when its applied motion scores at least this many
 /// robust standard deviations above unrelated motions ([`Check::null_z`]) (or [`SURE_SCORE`]):
-/// frames of another scene, where the search found its best false match, stay under 2; true
-/// motions with scores under `SURE_SCORE` reach 9 and more (`docs/tuning.md`).
+/// between what frames of another scene reach at the search's best false match and what true
+/// motions reach (the figures: `docs/tuning.md`).
 pub const MIN_NULL_Z: f64 = 4.0;
 /// A motion scoring at least this is aligned whatever its unrelated motions score (a periodic
 /// scene scores high at many shifts); an unrelated frame scores near zero.
