@@ -286,6 +286,7 @@ pub fn reconstruct_with(
         });
     let all_exposures = bracket.exposures();
     let exposures: Vec<f64> = kept_idx.iter().map(|&i| all_exposures[i]).collect();
+    let light = light_collected(&bracket, &kept_idx, &exposures);
     // move the kept frames' codes out of the bracket (no copy)
     let codes: Vec<Codes> = bracket
         .frames_mut()
@@ -423,6 +424,7 @@ pub fn reconstruct_with(
                     frames: &frames,
                     valid: &valid,
                     exposures: &exposures,
+                    light: &light,
                     curve: &curve,
                     initial: &merged.radiance,
                     reference,
@@ -552,6 +554,32 @@ pub fn reconstruct_with(
         timings,
         warnings,
     })
+}
+
+/// The light each frame of `kept` collected, relative ([`DeblurInput::light`]): its exposure
+/// divided by its ISO gain against the first kept frame's, where every frame's time and ISO
+/// come from EXIF (as [`Frame::exposure`](crate::Frame::exposure) counts the ISO only then);
+/// otherwise the exposures themselves.
+fn light_collected(bracket: &Bracket, kept: &[usize], exposures: &[f64]) -> Vec<f64> {
+    let frames = bracket.frames();
+    let isos: Option<Vec<f64>> = kept
+        .iter()
+        .map(|&i| {
+            let f = &frames[i];
+            (f.time_source != crate::TimeSource::Given)
+                .then(|| f.exif.as_ref().and_then(|e| e.iso))
+                .flatten()
+                .filter(|&v| v.is_finite() && v > 0.0)
+        })
+        .collect();
+    match isos {
+        Some(iso) => exposures
+            .iter()
+            .zip(&iso)
+            .map(|(&e, &v)| e * iso[0] / v)
+            .collect(),
+        None => exposures.to_vec(),
+    }
 }
 
 /// The frames (sorted order) to leave out: those whose check says no candidate aligns them

@@ -19,6 +19,17 @@ use std::time::Instant;
 /// `[0, 1]`. 0.5: enough equations for the short frames (see `docs/tuning.md` (Deblurring)).
 const FIRST_PASS_FOOTPRINT: f32 = 0.5;
 
+/// First pass: the fewest equations (measured pixels the longer frame sees unclipped) per
+/// kernel tap that a kernel is estimated from, `>= 1`. 10: with fewer, the size^2 taps fit
+/// noise, and the frame keeps the delta.
+const FIRST_PASS_MIN_EQUATIONS: usize = 10;
+
+/// First pass: the lowest fraction of [`DeblurParams::reference_precision`] that the shorter
+/// frames are held to where the full precision leaves fewer than [`FIRST_PASS_MIN_EQUATIONS`]
+/// (halving from 1), `(0, 1]`. 1/4: a short frame 2 or more stops under the longer one is
+/// nowhere within 0.4 of its precision, and lower fractions favour smoothing kernels.
+const FIRST_PASS_PRECISION_FLOOR: f32 = 0.25;
+
 /// [`Method::Default`](super::Method::Default): returns the output and the response step's
 /// offset (see [`super::deblur`]).
 pub(super) fn default_method(
@@ -79,7 +90,7 @@ fn blind_loop(
     progress: &mut dyn FnMut(Event),
 ) -> Result<(Vec<Kernel>, Vec<f32>, Vec<IterationRecord>)> {
     let n = input.frames.len();
-    let steps = CropSteps::new(params, crop);
+    let steps = CropSteps::new(params, crop, input.light);
     // frames by exposure, short to long
     let mut order: Vec<usize> = (0..n).collect();
     order.sort_by(|&a, &b| input.exposures[a].total_cmp(&input.exposures[b]));
@@ -140,10 +151,12 @@ struct CropSteps<'a> {
     kparams: kernel::GradientKernelParams,
     /// Grid pixels whose whole kernel-sized neighbourhood lies inside the image.
     inside_ok: Vec<f32>,
+    /// The light each frame collected ([`DeblurInput::light`]).
+    light: &'a [f64],
 }
 
 impl<'a> CropSteps<'a> {
-    fn new(params: &'a DeblurParams, crop: &'a Crop) -> Self {
+    fn new(params: &'a DeblurParams, crop: &'a Crop, light: &'a [f64]) -> Self {
         let r = params.kernel_size / 2;
         CropSteps {
             params,
@@ -154,6 +167,7 @@ impl<'a> CropSteps<'a> {
                 threshold: params.kernel_threshold,
             },
             inside_ok: erode(&crop.inside, crop.win.gw, crop.win.gh, r + 1),
+            light,
         }
     }
 
@@ -229,16 +243,24 @@ impl<'a> CropSteps<'a> {
             let mut sharp = self.crop.fill.clone();
             self.latent(active, kernels, &mut sharp);
             let i = order[j];
-            let ok = self.measured_by(active, i);
-            kernels[i] = self.estimate(i, &sharp, &ok, &kernels[i]);
+            kernels[i] = match self.measured_by(active, i) {
+                Some(ok) => self.estimate(i, &sharp, &ok, &kernels[i]),
+                None => Kernel::delta(kernels[i].size()),
+            };
         }
     }
 
     /// Where the frames `active` measure frame `i`'s equations well enough for the first
     /// pass: inside the image (with a kernel's margin), and with at least
     /// [`FIRST_PASS_FOOTPRINT`] of the kernel's footprint where their summed weight is at
-    /// least [`DeblurParams::reference_precision`] times frame `i`'s own.
-    fn measured_by(&self, active: &[usize], i: usize) -> Vec<f32> {
+    /// least [`DeblurParams::reference_precision`] times frame `i`'s own. That precision is
+    /// halved, down to [`FIRST_PASS_PRECISION_FLOOR`] of it, while it leaves fewer than
+    /// [`FIRST_PASS_MIN_EQUATIONS`] per kernel tap; `None` where even the lowest does. Only
+    /// where the shorter frames collected at least that lowest precision times frame `i`'s
+    /// light: shot noise makes a frame's precision scale with its light (not with its ISO
+    /// gain, which the noise model does not see), so a frame with less reaches it only where
+    /// frame `i` nears its clip, and the kernels fitted there are spurious.
+    fn measured_by(&self, active: &[usize], i: usize) -> Option<Vec<f32>> {
         let crop = self.crop;
         let (gw, gh) = (crop.win.gw, crop.win.gh);
         let r = self.params.kernel_size / 2;
@@ -248,18 +270,41 @@ impl<'a> CropSteps<'a> {
                 *s += w;
             }
         }
-        let q = self.params.reference_precision as f32;
-        let measured: Vec<f32> = sum_w
-            .iter()
-            .zip(crop.inside.iter().zip(&crop.obs.w[i]))
-            .map(|(&w, (&ins, &wi))| (ins > 0.0 && w > 0.0 && w >= q * wi) as u8 as f32)
-            .collect();
-        let frac = box_blur(&measured, gw, gh, r);
-        self.inside_ok
-            .iter()
-            .zip(&frac)
-            .map(|(&o, &f)| if f >= FIRST_PASS_FOOTPRINT { o } else { 0.0 })
-            .collect()
+        let want = FIRST_PASS_MIN_EQUATIONS * self.params.kernel_size.pow(2);
+        let q0 = self.params.reference_precision as f32;
+        let most = active.iter().map(|&a| self.light[a]).fold(0.0, f64::max);
+        let lowest = if most / self.light[i] >= (q0 * FIRST_PASS_PRECISION_FLOOR) as f64 {
+            q0 * FIRST_PASS_PRECISION_FLOOR
+        } else {
+            q0
+        };
+        let mut q = q0;
+        loop {
+            let measured: Vec<f32> = sum_w
+                .iter()
+                .zip(crop.inside.iter().zip(&crop.obs.w[i]))
+                .map(|(&w, (&ins, &wi))| (ins > 0.0 && w > 0.0 && w >= q * wi) as u8 as f32)
+                .collect();
+            let frac = box_blur(&measured, gw, gh, r);
+            let ok: Vec<f32> = self
+                .inside_ok
+                .iter()
+                .zip(&frac)
+                .map(|(&o, &f)| if f >= FIRST_PASS_FOOTPRINT { o } else { 0.0 })
+                .collect();
+            let equations = ok
+                .iter()
+                .zip(&crop.obs.w[i])
+                .filter(|&(&o, &wi)| o > 0.0 && wi > 0.0)
+                .count();
+            if equations >= want {
+                return Some(ok);
+            }
+            if q <= lowest {
+                return None;
+            }
+            q *= 0.5;
+        }
     }
 
     /// The later kernel steps: every frame but the shortest against the current E. The

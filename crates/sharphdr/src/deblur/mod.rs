@@ -65,6 +65,10 @@ pub struct DeblurInput<'a> {
     pub valid: &'a [Plane<u8>],
     /// Relative exposures (radiance = exposure(code) / exposure), short to long.
     pub exposures: &'a [f64],
+    /// Relative light each frame collected: its exposure without the ISO gain (`time *
+    /// (f0 / f_number)^2`), what its shot noise scales with; equal to `exposures` where the
+    /// frames share one ISO or it is unknown.
+    pub light: &'a [f64],
     /// The recovered inverse response.
     pub curve: &'a ResponseCurve,
     /// The merged (blurred) radiance: the initial E.
@@ -237,11 +241,13 @@ fn check_input(input: &DeblurInput) -> Result<()> {
     if n < 1 {
         return bad("deblur needs at least one frame".into());
     }
-    if input.valid.len() != n || input.exposures.len() != n {
+    if input.valid.len() != n || input.exposures.len() != n || input.light.len() != n {
         return bad(format!(
-            "deblur got {n} frames, {} masks and {} exposures (expected equal counts)",
+            "deblur got {n} frames, {} masks, {} exposures and {} light values (expected equal \
+             counts)",
             input.valid.len(),
-            input.exposures.len()
+            input.exposures.len(),
+            input.light.len()
         ));
     }
     if input.reference >= n {
@@ -278,6 +284,12 @@ fn check_input(input: &DeblurInput) -> Result<()> {
             return bad(format!(
                 "exposure {i} is {} (expected a positive number)",
                 input.exposures[i]
+            ));
+        }
+        if !(input.light[i].is_finite() && input.light[i] > 0.0) {
+            return bad(format!(
+                "light {i} is {} (expected a positive number)",
+                input.light[i]
             ));
         }
     }

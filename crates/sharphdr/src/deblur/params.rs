@@ -101,7 +101,8 @@ pub struct DeblurParams {
     /// summed data weight is at least this fraction of the longer frame's own, `>= 0`.
     /// Default 0.4. Where the reference is much noisier than the frame (dark areas seen only
     /// at codes near 0 by the short frames), least squares favours a smoothing kernel
-    /// (errors in the regressor).
+    /// (errors in the regressor). Lowered, down to a quarter, where it leaves too few
+    /// equations (a short frame 2 stops under reaches 0.4 nowhere).
     pub reference_precision: f64,
     /// Side of the square crop the kernels are estimated on, pixels (>= 4 kernel sizes;
     /// clamped to the image). Default 384.

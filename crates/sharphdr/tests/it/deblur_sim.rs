@@ -27,14 +27,21 @@ pub fn data_files() -> Vec<PathBuf> {
 pub const GAMMA: f64 = 2.2;
 
 pub fn levin(k: usize) -> Kernel {
-    let path = data_dir().join(format!("kernels/levin2009/levin09_kernel{k}.txt"));
-    let text = std::fs::read_to_string(&path).expect("levin kernel");
+    kernel_txt(&data_dir().join(format!("kernels/levin2009/levin09_kernel{k}.txt")))
+}
+
+/// A kernel stored as text (one row per line, taps separated by spaces), padded to an odd size
+/// and centred on its centroid (integer shift), as the evaluation's kernels are.
+pub fn kernel_txt(path: &std::path::Path) -> Kernel {
+    let text = std::fs::read_to_string(path).expect("kernel text");
     let rows: Vec<Vec<f32>> = text
         .lines()
         .filter(|l| !l.trim().is_empty())
         .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
         .collect();
-    let n = rows.len();
+    let n = rows
+        .len()
+        .max(rows.iter().map(|r| r.len()).max().unwrap_or(0));
     let size = n | 1;
     let mut data = vec![0.0f32; size * size];
     for (y, r) in rows.iter().enumerate() {
@@ -42,7 +49,6 @@ pub fn levin(k: usize) -> Kernel {
             data[y * size + x] = v;
         }
     }
-    // centre it (integer shift of the centroid), as the evaluation's kernels are
     let k = Kernel::from_taps(size, data);
     let (cx, cy) = k.centroid();
     let c = (size / 2) as f64;
@@ -258,6 +264,7 @@ pub fn input<'a>(sim: &'a Sim, valid: &'a [Plane<u8>]) -> DeblurInput<'a> {
         frames: &sim.frames,
         valid,
         exposures: &sim.exposures,
+        light: &sim.exposures,
         curve: &sim.curve,
         initial: &sim.merged,
         reference: 2,

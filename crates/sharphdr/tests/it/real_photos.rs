@@ -1,6 +1,7 @@
 //! Real photographs (`../shared/data`): Debevec's registered memorial frames, whose true motion
-//! is zero, scored against his radiance map; the frobisher tripod bracket. The classic path
-//! (the library's defaults without deblurring), as `../shared/eval/real.py` measures it.
+//! is zero, scored against his radiance map; the frobisher tripod bracket (the classic path,
+//! the library's defaults without deblurring); Levin et al.'s captured shake (the deblurring's
+//! kernel), as `../shared/eval/real.py` measures them.
 
 use crate::common;
 use sharphdr::score::{score, ScoreParams};
@@ -198,5 +199,53 @@ fn a_frame_of_another_scene_is_left_out() {
     assert!(matches!(e, sharphdr::Error::Bracket(_)), "{e:?}");
     for p in &paths[..2] {
         assert!(msg.contains(&p.display().to_string()), "{msg}");
+    }
+}
+
+/// Levin et al.'s captured shake (`real/levin2009_captured`): the long frame a real shaken
+/// photograph, the short frame its tripod-sharp counterpart 2 stops under (codes / 4,
+/// rounded), the response linear, no alignment. The long frame's kernel must be found
+/// against the recorded one (NCC >= 0.8; measured 0.90 on im1 kernel 3 and 0.97 on im2
+/// kernel 6). Before the first pass lowered its precision where 0.4 left no equation, every
+/// such kernel came out the delta (NCC 0.38 on im1 kernel 3).
+#[test]
+fn levin_captured_shake_is_found_two_stops_under() {
+    use sharphdr::deblur::{kernel_ncc, DeblurParams};
+    use sharphdr::image::{CodeData, Codes};
+    use sharphdr::{Bracket, Frame, ResponseCurve};
+    let d = common::shared_data().join("real/levin2009_captured");
+    let Some(_) = common::need(d.join("gt/im1.png")) else {
+        return;
+    };
+    for (im, k) in [(1, 3), (2, 6)] {
+        let sharp = io::load_frame(&d.join(format!("gt/im{im}.png")), Some(Seconds(0.25))).unwrap();
+        let long = io::load_frame(
+            &d.join(format!("im{im}_kernel{k}_img.png")),
+            Some(Seconds(1.0)),
+        )
+        .unwrap();
+        let c = &sharp.codes;
+        let CodeData::U8(v) = c.data() else {
+            panic!("8-bit frames")
+        };
+        let quarter: Vec<u8> = v
+            .iter()
+            .map(|&z| ((z as f32) / 4.0).round() as u8)
+            .collect();
+        let codes = Codes::new(c.width(), c.height(), c.n_channels(), CodeData::U8(quarter));
+        let short = Frame::from_codes("short", 0, codes, Seconds(0.25));
+        let n = long.codes.n_channels();
+        let b = Bracket::new(vec![short, long]).unwrap();
+        let params = Params {
+            no_align: true,
+            response_in: Some(ResponseCurve::linear(n)),
+            deblur: Some(DeblurParams::default()),
+            ..Params::default()
+        };
+        let rec = reconstruct(b, &params, &mut |_| {}).unwrap();
+        let truth = crate::deblur_sim::kernel_txt(&d.join(format!("gt/kernel{k}_conv.txt")));
+        let ncc = kernel_ncc(&rec.kernels[1], &truth, 4);
+        eprintln!("im{im} kernel{k}: NCC {ncc:.3}");
+        assert!(ncc >= 0.8, "im{im} kernel{k}: NCC {ncc}");
     }
 }
