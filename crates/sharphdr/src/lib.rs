@@ -93,6 +93,7 @@ pub mod bracket;
 pub mod deblur;
 pub mod error;
 pub mod fft;
+pub mod highlight;
 pub mod image;
 pub mod io;
 pub mod merge;

@@ -395,6 +395,28 @@ pub fn reconstruct_with(
     } else {
         merge::merge_warped(&compact, &alignment, &exposures, &curve)?
     };
+    // highlights: the shortest frame trusted where the longer ones near their clip (with
+    // deblurring, on its result, below; the deblurring starts from the merge itself)
+    if !full {
+        let nc = compact[0].n_channels();
+        let mats: Vec<Option<[f64; 6]>> = alignment
+            .iter()
+            .map(|t| (!rigid::is_identity(t)).then(|| rigid::matrix(t, w, h)))
+            .collect();
+        let compact = &compact;
+        crate::highlight::reconstruct(
+            &mut merged.radiance,
+            &|f, c, idx| match &mats[f] {
+                None => Some(compact[f].at(idx * nc + c)),
+                Some(m) => {
+                    rigid::warp_pixel(w, h, m, idx % w, idx / w, &|k| compact[f].at(k * nc + c))
+                }
+            },
+            &exposures,
+            reference,
+            &curve,
+        );
+    }
     drop(compact);
     let ms = t0.elapsed().as_secs_f64() * 1e3;
     progress(Event::Finish {
@@ -494,6 +516,21 @@ pub fn reconstruct_with(
             )
         }
     };
+    let mut radiance = radiance;
+    // with deblurring, the floor only where the result is the merge's geometry and sharpness
+    // (rejected, or every kernel the delta): a deblurred result is sharper than the shortest
+    // frame's view of it, and shifted from it by that frame's kernel
+    let as_merge =
+        !matches!(deblur_check, Some((_, false))) || kernels.iter().all(|k| k.rms_radius() == 0.0);
+    if full && as_merge {
+        crate::highlight::reconstruct(
+            &mut radiance,
+            &|f, c, idx| (valid[f].data()[idx] != 0).then(|| frames[f].channels[c].data()[idx]),
+            &exposures,
+            reference,
+            &curve,
+        );
+    }
     drop(frames);
     drop(valid);
     cancel.check()?;
