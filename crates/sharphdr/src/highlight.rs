@@ -95,6 +95,15 @@ fn pixel(
     reference: usize,
     curve: &ResponseCurve,
 ) -> [f32; 3] {
+    // the reference frame's largest code: bright there too, or this is a thing that moved
+    // (read first: the reference is not warped, and most pixels end here)
+    let mut zref = 0.0f32;
+    for c in 0..nc {
+        zref = zref.max(code(reference, c, idx).unwrap_or(255.0));
+    }
+    if zref <= FLOOR_SHOULDER_LO {
+        return m;
+    }
     // the shortest frame's largest code at the pixel and its linear value
     let mut z = [0.0f32; 3];
     for (c, v) in z.iter_mut().enumerate().take(nc) {
@@ -104,16 +113,22 @@ fn pixel(
         *v = code;
     }
     let zmax = z[..nc].iter().fold(0.0f32, |a, &b| a.max(b));
-    let mut s = [0.0f32; 3];
-    for c in 0..nc {
-        s[c] = (curve.exposure(c, z[c]) as f64 / ln_t[0].exp()) as f32;
-    }
     if !(FLOOR_CODE_LO..252.0).contains(&zmax) {
         return m;
+    }
+    let t0 = ln_t[0].exp();
+    let mut s = [0.0f32; 3];
+    for c in 0..nc {
+        s[c] = (curve.exposure(c, z[c]) as f64 / t0) as f32;
     }
     let mean = |v: &[f32; 3]| v[..nc].iter().sum::<f32>() / nc as f32;
     let (ym, ys) = (mean(&m), mean(&s));
     if ys <= 0.0 {
+        return m;
+    }
+    // how far (stops) the merge is below the shortest frame
+    let below = -(ym.max(1e-30) / ys).log2();
+    if below <= FLOOR_STOPS {
         return m;
     }
     // frame f's predicted largest code under the value v
@@ -131,15 +146,9 @@ fn pixel(
             break;
         }
     }
-    // the reference frame's largest code: bright there too, or this is a thing that moved
-    let mut zref = 0.0f32;
-    for c in 0..nc {
-        zref = zref.max(code(reference, c, idx).unwrap_or(255.0));
-    }
     let mut r = m;
     // only where the frames the merge follows are near their shoulder (elsewhere a brighter
     // shortest frame is a thing that moved, the deghosting's business)
-    let below = -(ym.max(1e-30) / ys).log2();
     let a = smoothstep(FLOOR_STOPS, FLOOR_STOPS + 0.5, below)
         * smoothstep(FLOOR_CODE_LO, FLOOR_CODE_FULL, zmax)
         * smoothstep(FLOOR_SHOULDER_LO, FLOOR_SHOULDER_FULL, best)
@@ -169,8 +178,9 @@ mod tests {
     fn the_floor_lifts_a_hole_to_the_shortest_frame() {
         let curve = ResponseCurve::linear(3);
         let code = 160.0f32;
-        let s = (code / 128.0) as f64; // linear curve: exp(g) = code / 128, t0 = 1
-                                       // frame 0 at code 160, the long frame (the reference) near its clip
+        // linear curve: exp(g) = code / 128, t0 = 1
+        let s = (code / 128.0) as f64;
+        // frame 0 at code 160, the long frame (the reference) near its clip
         let frames = |zref: f32| move |f: usize, _c: usize, _i: usize| Some([code, zref][f]);
         let bright = frames(250.0);
         // the long frame (t = 5) records the merged s / 4 at code 200: its shoulder

@@ -286,7 +286,14 @@ pub fn reconstruct_with(
         });
     let all_exposures = bracket.exposures();
     let exposures: Vec<f64> = kept_idx.iter().map(|&i| all_exposures[i]).collect();
-    let light = light_collected(&bracket, &kept_idx, &exposures);
+    let all_light = crate::io::decode::relative_light(
+        &bracket
+            .frames()
+            .iter()
+            .map(|f| (f.time, f.time_source, f.exif.as_ref()))
+            .collect::<Vec<_>>(),
+    );
+    let light: Vec<f64> = kept_idx.iter().map(|&i| all_light[i]).collect();
     // move the kept frames' codes out of the bracket (no copy)
     let codes: Vec<Codes> = bracket
         .frames_mut()
@@ -398,7 +405,6 @@ pub fn reconstruct_with(
     // highlights: the shortest frame trusted where the longer ones near their clip (with
     // deblurring, on its result, below; the deblurring starts from the merge itself)
     if !full {
-        let nc = compact[0].n_channels();
         let mats: Vec<Option<[f64; 6]>> = alignment
             .iter()
             .map(|t| (!rigid::is_identity(t)).then(|| rigid::matrix(t, w, h)))
@@ -406,12 +412,7 @@ pub fn reconstruct_with(
         let compact = &compact;
         crate::highlight::reconstruct(
             &mut merged.radiance,
-            &|f, c, idx| match &mats[f] {
-                None => Some(compact[f].at(idx * nc + c)),
-                Some(m) => {
-                    rigid::warp_pixel(w, h, m, idx % w, idx / w, &|k| compact[f].at(k * nc + c))
-                }
-            },
+            &|f, c, idx| rigid::warped_code(&compact[f], mats[f].as_ref(), w, h, idx, c),
             &exposures,
             reference,
             &curve,
@@ -521,7 +522,7 @@ pub fn reconstruct_with(
     // (rejected, or every kernel the delta): a deblurred result is sharper than the shortest
     // frame's view of it, and shifted from it by that frame's kernel
     let as_merge =
-        !matches!(deblur_check, Some((_, false))) || kernels.iter().all(|k| k.rms_radius() == 0.0);
+        !matches!(deblur_check, Some((_, false))) || kernels.iter().all(Kernel::is_delta);
     if full && as_merge {
         crate::highlight::reconstruct(
             &mut radiance,
@@ -591,32 +592,6 @@ pub fn reconstruct_with(
         timings,
         warnings,
     })
-}
-
-/// The light each frame of `kept` collected, relative ([`DeblurInput::light`]): its exposure
-/// divided by its ISO gain against the first kept frame's, where every frame's time and ISO
-/// come from EXIF (as [`Frame::exposure`](crate::Frame::exposure) counts the ISO only then);
-/// otherwise the exposures themselves.
-fn light_collected(bracket: &Bracket, kept: &[usize], exposures: &[f64]) -> Vec<f64> {
-    let frames = bracket.frames();
-    let isos: Option<Vec<f64>> = kept
-        .iter()
-        .map(|&i| {
-            let f = &frames[i];
-            (f.time_source != crate::TimeSource::Given)
-                .then(|| f.exif.as_ref().and_then(|e| e.iso))
-                .flatten()
-                .filter(|&v| v.is_finite() && v > 0.0)
-        })
-        .collect();
-    match isos {
-        Some(iso) => exposures
-            .iter()
-            .zip(&iso)
-            .map(|(&e, &v)| e * iso[0] / v)
-            .collect(),
-        None => exposures.to_vec(),
-    }
 }
 
 /// The frames (sorted order) to leave out: those whose check says no candidate aligns them

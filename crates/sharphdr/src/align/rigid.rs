@@ -420,6 +420,25 @@ pub(crate) fn warp_pixel<F: Fn(usize) -> f32>(
     (mask[0] == 1).then_some(out[0][0])
 }
 
+/// Channel `c` of the compact frame `codes` (`w` x `h`) at pixel index `idx` of the reference
+/// geometry, under the warp matrix `m` (`None`: the identity, read directly): the value
+/// [`warp_codes`] gives there; `None` outside the frame.
+#[inline]
+pub(crate) fn warped_code(
+    codes: &Codes,
+    m: Option<&[f64; 6]>,
+    w: usize,
+    h: usize,
+    idx: usize,
+    c: usize,
+) -> Option<f32> {
+    let nc = codes.n_channels();
+    match m {
+        None => Some(codes.at(idx * nc + c)),
+        Some(m) => warp_pixel(w, h, m, idx % w, idx / w, &|k| codes.at(k * nc + c)),
+    }
+}
+
 /// Warps one plane (bilinear), NaN where the sample falls outside. Used by the estimator.
 pub fn warp_plane_nan(p: &Plane<f32>, t: &Transform) -> Plane<f32> {
     let (w, h) = (p.width(), p.height());

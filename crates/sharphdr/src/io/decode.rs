@@ -578,6 +578,22 @@ fn apply_relative_exposure(frames: &mut [Frame]) {
 pub(crate) fn relative_exposures(
     frames: &[(Seconds, TimeSource, Option<&crate::bracket::ExifInfo>)],
 ) -> Vec<f64> {
+    relative(frames, true)
+}
+
+/// The relative light the frames collected: [`relative_exposures`] without the ISO gain
+/// (`time * (f0 / f_number)^2`), what their shot noise scales with.
+pub(crate) fn relative_light(
+    frames: &[(Seconds, TimeSource, Option<&crate::bracket::ExifInfo>)],
+) -> Vec<f64> {
+    relative(frames, false)
+}
+
+/// [`relative_exposures`], the ISO counted or not.
+fn relative(
+    frames: &[(Seconds, TimeSource, Option<&crate::bracket::ExifInfo>)],
+    with_iso: bool,
+) -> Vec<f64> {
     let all_exif = frames.iter().all(|f| f.1 != TimeSource::Given);
     let all = |get: fn(&crate::bracket::ExifInfo) -> Option<f64>| -> Option<Vec<f64>> {
         if !all_exif {
@@ -585,7 +601,7 @@ pub(crate) fn relative_exposures(
         }
         frames.iter().map(|f| f.2.and_then(get)).collect()
     };
-    let isos = all(|e| e.iso);
+    let isos = all(|e| e.iso).filter(|_| with_iso);
     let fnums = all(|e| e.f_number);
     (0..frames.len())
         .map(|i| {

@@ -219,12 +219,7 @@ pub fn recover_warped(
         .map(|t| (!rigid::is_identity(t)).then(|| rigid::matrix(t, w, h)))
         .collect();
     let value = |f: usize, c: usize, idx: usize| -> f32 {
-        let codes = &codes[f];
-        match &mats[f] {
-            None => codes.at(idx * nc + c),
-            Some(m) => rigid::warp_pixel(w, h, m, idx % w, idx / w, &|k| codes.at(k * nc + c))
-                .unwrap_or(0.0),
-        }
+        rigid::warped_code(&codes[f], mats[f].as_ref(), w, h, idx, c).unwrap_or(0.0)
     };
     // the reference's flatness at the sampler's candidates: from its codes' rows (the usual
     // case, the reference being the identity) or its warped guide plane

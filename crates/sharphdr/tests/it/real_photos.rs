@@ -205,9 +205,8 @@ fn a_frame_of_another_scene_is_left_out() {
 /// Levin et al.'s captured shake (`real/levin2009_captured`): the long frame a real shaken
 /// photograph, the short frame its tripod-sharp counterpart 2 stops under (codes / 4,
 /// rounded), the response linear, no alignment. The long frame's kernel must be found
-/// against the recorded one (NCC >= 0.8; measured 0.90 on im1 kernel 3 and 0.97 on im2
-/// kernel 6). Before the first pass lowered its precision where 0.4 left no equation, every
-/// such kernel came out the delta (NCC 0.38 on im1 kernel 3).
+/// against the recorded one (NCC >= 0.8); the delta, what the first pass gives where it has no
+/// equation, scores about 0.4-0.5 against these kernels.
 #[test]
 fn levin_captured_shake_is_found_two_stops_under() {
     use sharphdr::deblur::{kernel_ncc, DeblurParams};
